@@ -1,0 +1,43 @@
+"""Benchmarks (medians of repeated runs, seconds)."""
+
+from __future__ import annotations
+
+import statistics
+import time
+
+import numpy as np
+
+from .equilibrium import residual_and_jacobian, solve_equilibrium
+from .protocols import run_battery, stiffness_simulation
+
+
+def _median(fn, repeat):
+    times = []
+    for _ in range(repeat):
+        t = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t)
+    return statistics.median(times)
+
+
+def run_benchmarks(model, repeat=20, battery_repeat=3, include_fmu=False):
+    """Medians (s): residual+Jacobian, warm equilibrium, stiffness simulation, battery."""
+    flexion = np.radians(30.0)
+    base = solve_equilibrium(model, flexion)
+    near = base.q.copy()
+    near[0] = np.radians(31.0)
+    out = {
+        "residual_jacobian": _median(lambda: residual_and_jacobian(model, base.q, model.quadriceps_tone), repeat),
+        "equilibrium_warm": _median(lambda: solve_equilibrium(model, near[0], warm_start=base), repeat),
+        "stiffness_simulation": _median(lambda: stiffness_simulation(model, flexion), max(3, repeat // 4)),
+        "battery": _median(lambda: run_battery(model), battery_repeat),
+        "mesh_faces": model.n_faces,
+    }
+    if include_fmu:
+        try:
+            from .fmu.bench_fmu import benchmark_fmu
+        except ImportError as exc:  # the FMU benchmark needs fmpy and pythonfmu
+            out["fmu_error"] = str(exc)
+        else:
+            out.update(benchmark_fmu())
+    return out

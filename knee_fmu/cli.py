@@ -1,0 +1,99 @@
+"""Command line: ``knee-fmu validate | bench | solve`` (thin adapter over the Python API)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+
+import numpy as np
+
+from .equilibrium import EquilibriumError, TibiaLoad, solve_equilibrium
+from .model import ModelValidationError, load_model
+
+
+def _progress(total, desc):
+    from tqdm import tqdm
+
+    bar = tqdm(total=total, desc=desc, unit="solve", file=sys.stderr)
+    return bar
+
+
+def cmd_validate(args):
+    from .protocols import run_battery
+    from .report import write_validation
+
+    model = load_model(args.model, femur_surface=args.femur_surface)
+    bar = _progress(101 + 42, "validation battery")
+    t = time.perf_counter()
+    battery = run_battery(model, progress=lambda: bar.update(1))
+    wall = time.perf_counter() - t
+    bar.close()
+    path = write_validation(model, battery, args.out, wall_s=wall)
+    inside = sum(r["inside"] for r in battery.rows)
+    print(f"{inside} of {len(battery.rows)} rows inside the literature ranges; report in {path.parent}/report.md")
+    return 0
+
+
+def cmd_bench(args):
+    from .bench import run_benchmarks
+
+    model = load_model(args.model)
+    result = run_benchmarks(model, repeat=args.repeat, include_fmu=args.fmu)
+    if args.json:
+        print(json.dumps(result))
+    else:
+        for k, v in result.items():
+            print(f"{k:24s} {v * 1e3:10.3f} ms" if isinstance(v, float) else f"{k:24s} {v}")
+    return 0
+
+
+def cmd_solve(args):
+    model = load_model(args.model)
+    res = solve_equilibrium(model, np.radians(args.flexion_deg), args.quadriceps,
+                            load=TibiaLoad(tuple(args.force), tuple(args.moment)))
+    out = {k: (np.degrees(v) if k in ("flexion", "adduction", "internal_rotation") else v)
+           for k, v in res.coordinates.items()}
+    out.update({f"{n}_force_N": float(f) for n, f in zip(model.ligament_names, res.ligament_force)})
+    out.update({f"contact_{s}_N": c.force for s, c in res.contact.items()})
+    out["iterations"] = res.iterations
+    print(json.dumps(out, indent=1))
+    return 0
+
+
+def build_parser():
+    p = argparse.ArgumentParser(prog="knee-fmu", description="discrete-element knee model: validation, benchmarks, solves")
+    sub = p.add_subparsers(dest="command", required=True)
+    v = sub.add_parser("validate", help="run the seed's validation battery and write the report")
+    v.add_argument("--out", default="validation_out", help="output folder (default validation_out)")
+    v.add_argument("--model", default=None, help="model TOML (default: bundled)")
+    v.add_argument("--femur-surface", default=None, help="STL replacing the model's femoral surface")
+    v.set_defaults(func=cmd_validate)
+    b = sub.add_parser("bench", help="benchmark medians")
+    b.add_argument("--json", action="store_true", help="print one JSON object of medians in seconds")
+    b.add_argument("--repeat", type=int, default=20)
+    b.add_argument("--fmu", action="store_true", help="also benchmark the built KneeModel.fmu")
+    b.add_argument("--model", default=None)
+    b.set_defaults(func=cmd_bench)
+    s = sub.add_parser("solve", help="one equilibrium; prints coordinates and forces as JSON")
+    s.add_argument("--flexion-deg", type=float, default=30.0)
+    s.add_argument("--quadriceps", type=float, default=None, help="vastii force, N (default: model tone)")
+    s.add_argument("--force", type=float, nargs=3, default=(0.0, 0.0, 0.0), help="tibia load force, N, tibia frame")
+    s.add_argument("--moment", type=float, nargs=3, default=(0.0, 0.0, 0.0), help="tibia load moment, N.m")
+    s.add_argument("--model", default=None)
+    s.set_defaults(func=cmd_solve)
+    return p
+
+
+def main(argv=None):
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except (ModelValidationError, FileNotFoundError, ValueError, EquilibriumError) as exc:
+        print(f"knee-fmu: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

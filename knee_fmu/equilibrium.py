@@ -1,0 +1,332 @@
+"""Quasi-static equilibrium of the knee's free coordinates.
+
+Given the prescribed flexion, the vastii force and an external load on the
+tibia, find the adduction, internal rotation, three translations and the
+patella coordinate at which all generalized forces vanish. Newton's method on
+the exact Jacobian (complex-step differentiation of the analytic residual,
+exact to round-off), with step limits, a backtracking line search and load
+continuation when a full step fails.
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import contact, extensor, ligaments
+from .kinematics import COORDINATES, FREE, N_COORD, kinematics, tibia_points, tibia_wrench
+
+COMPLEX_STEP = 1e-20
+ROTATIONAL = np.array([True, True, False, False, False, False])   # over FREE: adduction, internal_rotation
+MAX_STEP_ROT = 0.05      # rad per Newton step
+MAX_STEP_TRANS = 0.002   # m per Newton step
+MOMENT_WEIGHT = 20.0     # 1/m: moments weighted as forces at 50 mm in the merit function
+
+
+class Status(enum.IntEnum):
+    CONVERGED = 0
+    MAX_ITERATIONS = 1
+    LINE_SEARCH_FAILED = 2
+    NON_FINITE = 3
+
+
+MESSAGES = {
+    Status.CONVERGED: "converged",
+    Status.MAX_ITERATIONS: "maximum number of Newton iterations reached",
+    Status.LINE_SEARCH_FAILED: "line search could not reduce the residual",
+    Status.NON_FINITE: "residual or Jacobian is not finite",
+}
+
+
+class EquilibriumError(RuntimeError):
+    """The equilibrium did not converge; carries the residual (N, N.m) and last iterate."""
+
+    def __init__(self, message, residual, last_iterate, status):
+        self.residual = residual
+        self.last_iterate = last_iterate
+        self.status = status
+        super().__init__(message)
+
+
+@dataclass(frozen=True)
+class TibiaLoad:
+    """External load on the tibia at its origin, tibia frame: force (N), moment (N.m)."""
+
+    force: tuple = (0.0, 0.0, 0.0)
+    moment: tuple = (0.0, 0.0, 0.0)
+
+    def scaled(self, factor):
+        return TibiaLoad(tuple(factor * np.asarray(self.force, float)), tuple(factor * np.asarray(self.moment, float)))
+
+
+NO_LOAD = TibiaLoad()
+
+
+def _load_forces(kin, load):
+    f_F = np.einsum("bij,j->bi", kin.R_FT, np.asarray(load.force, float))
+    m_F = np.einsum("bij,j->bi", kin.R_FT, np.asarray(load.moment, float))
+    Q = np.zeros((kin.batch, N_COORD), dtype=kin.q.dtype)
+    Q[:, 0:3] = np.einsum("bji,bj->bi", kin.E, m_F)
+    Q[:, 3:6] = f_F
+    return Q
+
+
+def generalized_residual(model, q, quadriceps_force, load=NO_LOAD):
+    """Total generalized forces (B,7) at coordinates q (B,7) (real or complex)."""
+    kin = kinematics(model, q)
+    Q = ligaments.ligament_forces(model, kin).generalized
+    Q = Q + contact.contact_forces(model, kin)[0]
+    Q = Q + extensor.quadriceps_forces(model, kin, quadriceps_force)
+    return Q + _load_forces(kin, load)
+
+
+def residual_and_jacobian(model, q, quadriceps_force, load=NO_LOAD):
+    """Residual (6,) over the free coordinates and its exact Jacobian (6,6).
+
+    Complex step: row j of the batch is q + i*h*e_j, so Im(Q_j)/h = dQ/dq_j.
+    """
+    qb = np.tile(np.asarray(q, complex), (len(FREE), 1))
+    qb[np.arange(len(FREE)), FREE] += 1j * COMPLEX_STEP
+    Q = generalized_residual(model, qb, quadriceps_force, load)
+    residual = Q[0, FREE].real
+    jac = (Q[:, FREE].imag / COMPLEX_STEP).T
+    return residual, jac
+
+
+def residual(model, q, quadriceps_force, load=NO_LOAD):
+    """Residual (6,) over the free coordinates, N and N.m (real)."""
+    return generalized_residual(model, np.asarray(q, float)[None, :], quadriceps_force, load)[0, FREE]
+
+
+def check_jacobian(model, q, quadriceps_force, load=NO_LOAD, step=1e-7):
+    """Max abs difference between the exact Jacobian and central finite differences, and its scale."""
+    _, jac = residual_and_jacobian(model, q, quadriceps_force, load)
+    fd = np.zeros_like(jac)
+    for j, k in enumerate(FREE):
+        dq = np.zeros(N_COORD)
+        dq[k] = step
+        fd[:, j] = (residual(model, q + dq, quadriceps_force, load) - residual(model, q - dq, quadriceps_force, load)) / (2 * step)
+    return float(np.max(np.abs(jac - fd))), float(np.max(np.abs(jac)))
+
+
+@dataclass(frozen=True)
+class EquilibriumResult:
+    """Solution of the knee equilibrium (SI units, radians; frames as in the README)."""
+
+    q: np.ndarray                   # (7,) coordinates, kinematics.COORDINATES order
+    quadriceps_force: float         # N
+    load: TibiaLoad
+    iterations: int
+    residual: float                 # max abs of the generalized-force residual (N or N.m)
+    ligament_length: np.ndarray     # (18,) m
+    ligament_strain: np.ndarray     # (18,)
+    ligament_force: np.ndarray      # (18,) N
+    contact: dict                   # 'medial'/'lateral' -> contact.CompartmentContact
+    patellar_tendon_force: float    # N, sum of the three bundles
+    flexion_moment: float           # N.m, generalized force of the knee structures on flexion
+    extensor_moment_arm: float      # m
+    reaction_force: np.ndarray      # (3,) N, knee structures on the tibia, tibia frame
+    reaction_moment: np.ndarray     # (3,) N.m, about the tibia origin, tibia frame
+    acl_tibial_attachment: np.ndarray  # (3,) m, pACL tibial attachment in the femur frame
+    ligament_names: tuple = field(default=())
+    converged: bool = True
+
+    @property
+    def coordinates(self):
+        return dict(zip(COORDINATES, self.q.tolist()))
+
+    def ligament(self, name):
+        i = self.ligament_names.index(name)
+        return {"length": self.ligament_length[i], "strain": self.ligament_strain[i], "force": self.ligament_force[i]}
+
+
+def _initial_guess(model, flexion):
+    """Unloaded start: tibia at the knee centre, patella where its tendon is just taut."""
+    q = np.zeros(N_COORD)
+    q[0] = flexion
+    lo, hi = model.patella_range
+    grid = np.linspace(lo, hi, 281)
+    qs = np.tile(q, (len(grid), 1))
+    qs[:, 6] = grid
+    pt = extensor.patellar_tendon_indices(model)
+    _, _, length, _, _ = ligaments.bundle_paths(model, kinematics(model, qs))
+    strain = (length[:, pt] / model.ligament_slack_length[pt] - 1.0).max(axis=1)
+    q[6] = grid[int(np.argmin(np.abs(strain - 0.01)))]
+    return q
+
+
+def _converged(r, tol, mtol):
+    return bool(np.all(np.abs(r[~ROTATIONAL]) <= tol) and np.all(np.abs(r[ROTATIONAL]) <= mtol))
+
+
+def _merit(r):
+    w = np.where(ROTATIONAL, MOMENT_WEIGHT, 1.0)
+    return float(np.sum((w * r) ** 2))
+
+
+def _accept(model, q, dx, m0, alpha, quadriceps_force, load):
+    trial = q.copy()
+    trial[FREE] += dx
+    r_trial = residual(model, trial, quadriceps_force, load)
+    if np.all(np.isfinite(r_trial)) and _merit(r_trial) < (1.0 - 1e-4 * alpha) * m0:
+        return trial
+    return None
+
+
+def _line_search(model, q, dx, m0, quadriceps_force, load):
+    """Backtracking along the Newton direction; None when no step length reduces the merit."""
+    alpha = 1.0
+    for _ in range(10):
+        trial = _accept(model, q, alpha * dx, m0, alpha, quadriceps_force, load)
+        if trial is not None:
+            return trial
+        alpha *= 0.5
+    return None
+
+
+def _levenberg_marquardt_step(model, q, r, jac, m0, quadriceps_force, load):
+    """Fallback when the Newton direction fails (kinks where faces enter contact, near-singular J)."""
+    w = np.where(ROTATIONAL, MOMENT_WEIGHT, 1.0)
+    jw, rw = w[:, None] * jac, w * r
+    jtj, g = jw.T @ jw, jw.T @ rw
+    mu = 1e-6 * np.trace(jtj) / len(g)
+    limit = np.where(ROTATIONAL, MAX_STEP_ROT, MAX_STEP_TRANS)
+    for _ in range(16):
+        dx = np.linalg.solve(jtj + mu * np.diag(np.diag(jtj) + 1e-12), -g)
+        dx *= min(1.0, float(np.min(limit / np.maximum(np.abs(dx), 1e-300))))
+        trial = _accept(model, q, dx, m0, 0.0, quadriceps_force, load)
+        if trial is not None:
+            return trial
+        mu *= 10.0
+    return None
+
+
+def _newton(model, q, quadriceps_force, load, tol, mtol, max_iter):
+    q = q.copy()
+    r, jac = residual_and_jacobian(model, q, quadriceps_force, load)
+    for it in range(max_iter + 1):
+        if not (np.all(np.isfinite(r)) and np.all(np.isfinite(jac))):
+            return q, r, it, Status.NON_FINITE
+        if _converged(r, tol, mtol):
+            return q, r, it, Status.CONVERGED
+        if it == max_iter:
+            break
+        try:
+            dx = np.linalg.solve(jac, -r)
+        except np.linalg.LinAlgError:
+            dx = np.linalg.lstsq(jac, -r, rcond=1e-12)[0]
+        # limit the tibia's step as a whole and the patella's on its own: they couple weakly
+        limit = np.where(ROTATIONAL, MAX_STEP_ROT, MAX_STEP_TRANS)
+        ratio = limit / np.maximum(np.abs(dx), 1e-300)
+        dx[:5] *= min(1.0, float(np.min(ratio[:5])))
+        dx[5] *= min(1.0, float(ratio[5]))
+        m0 = _merit(r)
+        trial = _line_search(model, q, dx, m0, quadriceps_force, load)
+        if trial is None:
+            trial = _levenberg_marquardt_step(model, q, r, jac, m0, quadriceps_force, load)
+        if trial is None:
+            return q, r, it, Status.LINE_SEARCH_FAILED
+        q = trial
+        r, jac = residual_and_jacobian(model, q, quadriceps_force, load)
+    return q, r, max_iter, Status.MAX_ITERATIONS
+
+
+def validate_inputs(model, flexion, quadriceps_force, load):
+    """Raise ValueError naming the bad input and its allowed range."""
+    lo, hi = model.flexion_range
+    if not np.isfinite(flexion) or not (lo <= flexion <= hi):
+        raise ValueError(f"knee.flexion = {flexion!r} rad: must be finite and in [{lo:.4f}, {hi:.4f}] rad")
+    if not np.isfinite(quadriceps_force) or quadriceps_force < 0:
+        raise ValueError(f"quadriceps.force = {quadriceps_force!r} N: must be finite and >= 0")
+    for label, vec in (("tibia.load.force", load.force), ("tibia.load.moment", load.moment)):
+        v = np.asarray(vec, float)
+        if v.shape != (3,) or not np.all(np.isfinite(v)):
+            raise ValueError(f"{label} = {vec!r}: must be 3 finite numbers")
+
+
+def solve_equilibrium(model, flexion, quadriceps_force=None, load=None, warm_start=None,
+                      tolerance=1e-3, moment_tolerance=1e-4, max_iterations=100) -> EquilibriumResult:
+    """Solve the free coordinates at a prescribed flexion (rad).
+
+    Args:
+        quadriceps_force: vastii force (N, >= 0); default the model's tone.
+        load: TibiaLoad on the tibia origin, tibia frame; default none.
+        warm_start: previous EquilibriumResult or coordinates (7,); default an unloaded guess.
+        tolerance, moment_tolerance: residual limits (N; N.m).
+    Raises:
+        ValueError: a bad input (names the field and allowed range).
+        EquilibriumError: no convergence, with the residual and the last iterate.
+    """
+    quadriceps_force = model.quadriceps_tone if quadriceps_force is None else float(quadriceps_force)
+    load = NO_LOAD if load is None else load
+    flexion = float(flexion)
+    validate_inputs(model, flexion, quadriceps_force, load)
+    if warm_start is None:
+        # cold start: unloaded, walk from full extension to the flexion in <= 5 deg steps
+        q0 = _initial_guess(model, 0.0)
+        for angle in np.linspace(0.0, flexion, int(np.ceil(abs(flexion) / np.radians(5.0))) + 1)[:-1]:
+            q0[0] = angle
+            q0, r, _, status = _newton(model, q0, model.quadriceps_tone, NO_LOAD, tolerance, moment_tolerance, max_iterations)
+            if status != Status.CONVERGED:
+                raise EquilibriumError(f"unloaded equilibrium did not converge at flexion {np.degrees(angle):.2f} deg "
+                                       f"while walking to {np.degrees(flexion):.2f} deg: {MESSAGES[status]}",
+                                       residual=r, last_iterate=q0, status=status)
+    else:
+        q0 = np.array(warm_start.q if isinstance(warm_start, EquilibriumResult) else warm_start, dtype=float)
+        if q0.shape != (N_COORD,) or not np.all(np.isfinite(q0)):
+            raise ValueError(f"warm_start = {warm_start!r}: must be 7 finite coordinates")
+    q0[0] = flexion
+    q, r, it, status = _newton(model, q0, quadriceps_force, load, tolerance, moment_tolerance, max_iterations)
+    total_it = it
+    if status != Status.CONVERGED:
+        # load continuation from the start point: ramp load and vastii force in steps
+        for n_steps in (4, 16):
+            qc, ok = q0.copy(), True
+            base_quad = model.quadriceps_tone if warm_start is None else min(quadriceps_force, model.quadriceps_tone)
+            for k in range(1, n_steps + 1):
+                f = k / n_steps
+                quad_k = base_quad + f * (quadriceps_force - base_quad)
+                qc, r, it, status = _newton(model, qc, quad_k, load.scaled(f), tolerance, moment_tolerance, max_iterations)
+                total_it += it
+                if status != Status.CONVERGED:
+                    ok = False
+                    break
+            if ok:
+                q = qc
+                break
+        else:
+            raise EquilibriumError(
+                f"equilibrium did not converge at flexion {np.degrees(flexion):.2f} deg, "
+                f"quadriceps {quadriceps_force:.1f} N, tibia load force {tuple(load.force)} N moment {tuple(load.moment)} N.m: "
+                f"{MESSAGES[status]}; residual {np.abs(r).max():.3g} "
+                f"(free coordinates {dict(zip(COORDINATES[1:], np.round(q[1:], 6).tolist()))})",
+                residual=r, last_iterate=qc, status=status)
+    return _result(model, q, quadriceps_force, load, total_it, r)
+
+
+def _result(model, q, quadriceps_force, load, iterations, r):
+    kin = kinematics(model, q[None, :])
+    lig = ligaments.ligament_forces(model, kin)
+    Qc, faces, depth, f, c_T = contact.contact_forces(model, kin)
+    pt = extensor.patellar_tendon_indices(model)
+    f_lig, m_lig = tibia_wrench(kin, lig.tibia_points, lig.tibia_forces)
+    n_F = np.einsum("ij,nj->ni", kin.R_FT[0], model.plane_normal[model.face_compartment[faces]])
+    f_con, m_con = tibia_wrench(kin, model.face_centre[faces][None], -(f[0][:, None] * n_F)[None])
+    flexion_moment = float(np.real(lig.generalized[0, 0] + Qc[0, 0]))
+    acl = model.ligament_index("pACL")
+    r_acl = model.lig_insertion[acl] if model.lig_insertion_body[acl] == ligaments.TIBIA else model.lig_origin[acl]
+    return EquilibriumResult(
+        q=q.copy(), quadriceps_force=quadriceps_force, load=load, iterations=int(iterations),
+        residual=float(np.abs(r).max()),
+        ligament_length=np.real(lig.length[0]), ligament_strain=np.real(lig.strain[0]),
+        ligament_force=np.real(lig.force[0]),
+        contact=contact.compartment_summary(model, faces, depth, f, c_T),
+        patellar_tendon_force=float(np.real(lig.force[0, pt]).sum()),
+        flexion_moment=flexion_moment,
+        extensor_moment_arm=extensor.extensor_moment_arm(model, kin, np.real(lig.force[0, pt])),
+        reaction_force=f_lig + f_con, reaction_moment=m_lig + m_con,
+        acl_tibial_attachment=np.real(tibia_points(kin, r_acl[None, :])[0, 0]),
+        ligament_names=model.ligament_names,
+    )

@@ -1,0 +1,36 @@
+"""Validation targets from the seed paper's Results (Schmitz & Piovesan).
+
+Each target: case, angle (deg, None = every tested angle), literature range,
+the seed model's value (or envelope) and a note on how the range was formed.
+Units at this edge are mm, deg and N/BW, as the paper reports them.
+"""
+
+LAXITY_ANGLES_DEG = (0, 15, 30, 45, 60, 75, 90)
+
+# (case, unit, {angle: (lit_min, lit_max, seed)}, envelope (lit_min, lit_max, seed_text))
+LAXITY_TARGETS = {
+    "anterior_100N": ("mm", {0: (1.5, 6.5, 2.5), 45: (3.0, 8.0, 4.5), 90: (2.0, 7.0, 0.5)}, (2.0, 9.0, "0.5-4.5")),
+    "posterior_100N": ("mm", {0: (1.5, 7.0, 2.5), 30: (3.5, 9.0, 7.5), 90: (2.5, 6.0, 1.0)}, (1.5, 8.5, "0.5-7")),
+    "internal_5Nm": ("deg", {0: (6.0, 15.0, 6.0), 60: (6.0, 22.0, 21.0)}, (5.0, 22.0, "6-20")),
+    "external_5Nm": ("deg", {0: (5.0, 15.0, 9.0), 75: (10.0, 22.0, 24.0)}, (0.0, 21.0, "10-21")),
+    "adduction_10Nm": ("deg", {}, (1.0, 13.0, "0.5-5")),
+    "abduction_10Nm": ("deg", {0: (2.0, 8.0, 1.0)}, (2.0, 14.0, "2-6")),
+}
+
+# passive flexion, at the most flexed angle: seed value +/- its largest deviation from the cadaver data
+PASSIVE_END_TARGETS = {
+    "passive_adduction": ("deg", 3.0, 2.0),
+    "passive_internal_rotation": ("deg", 15.0, 7.0),
+    "passive_acl_anterior": ("mm", -28.0, 1.0),     # 28 mm posterior
+    "passive_acl_superior": ("mm", 2.5, 12.0),
+    "passive_acl_lateral": ("mm", -6.0, 4.0),       # 6 mm medial
+}
+
+# contact in passive flexion (N/BW): swing-phase implant value (Kutzner/Fregly data) +/- 0.1
+CONTACT_TARGETS = {
+    5: {"medial": (0.6, 0.6), "lateral": (0.6, 0.6)},      # (literature value, seed value)
+    60: {"medial": (0.22, 0.2), "lateral": (0.22, 0.1)},
+}
+CONTACT_TOLERANCE = 0.1
+STRAIN_LIMIT = 0.10          # physiological limit of ligament strain (seed ref. [66])
+SEED_MAX_STRAIN = {"passive": 12.0, "laxity": 10.0}   # %

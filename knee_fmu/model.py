@@ -1,0 +1,398 @@
+"""Knee model parameters: load a model data file, validate it, freeze it.
+
+The model is immutable (a frozen dataclass of numpy arrays, SI units,
+radians). Everything that changes per solve lives in the solver's state and
+results, never here.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from . import geometry
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+LIGAMENT_NAMES = (
+    "aACL", "pACL", "aPCL", "pPCL", "aMCL", "iMCL", "pCM", "aCM", "pMCL",
+    "LCL", "PFL", "CAPa", "CAPl", "CAPo", "CAPm", "PTm", "PTc", "PTl",
+)
+PATELLAR_TENDON = ("PTm", "PTc", "PTl")
+BODIES = ("femur", "tibia", "patella")
+COMPARTMENTS = ("medial", "lateral")
+
+
+class ModelValidationError(ValueError):
+    """A model file failed validation; ``problems`` lists every issue found."""
+
+    def __init__(self, source, problems):
+        self.source = str(source)
+        self.problems = list(problems)
+        lines = "\n  - ".join(self.problems)
+        super().__init__(f"invalid knee model {self.source}:\n  - {lines}")
+
+
+def default_model_path() -> Path:
+    """Path of the bundled default model data file."""
+    here = Path(__file__).resolve().parent
+    for candidate in (here / "models" / "default_knee.toml", here.parent / "models" / "default_knee.toml"):
+        if candidate.is_file():
+            return candidate
+    raise FileNotFoundError("bundled model file default_knee.toml not found next to the knee_fmu package")
+
+
+@dataclass(frozen=True)
+class KneeModel:
+    """Immutable knee model (SI units, radians; frames as in the README).
+
+    Arrays are per element type: ``lig_*`` have one row per bundle in
+    ``ligament_names`` order; ``face_*`` one row per femoral surface face.
+    """
+
+    source: str
+    name: str
+    body_mass: float                       # kg
+    flexion_range: tuple                   # (min, max) rad
+    knee_centre: np.ndarray                # (3,) tibia origin in femur frame at full extension, m
+    # femoral articular surface, femur frame
+    face_centre: np.ndarray                # (n_face, 3) m
+    face_area: np.ndarray                  # (n_face,) m2
+    face_compartment: np.ndarray           # (n_face,) 0 medial, 1 lateral
+    mesh_vertices: np.ndarray              # (n_vert, 3) m
+    mesh_faces: np.ndarray                 # (n_face, 3) int
+    # tibial plateau planes in the tibia frame: normal . x = offset
+    plane_normal: np.ndarray               # (2, 3) unit, superior
+    plane_offset: np.ndarray               # (2,) m
+    cartilage_stiffness: float             # N/m3
+    # ligament bundles
+    ligament_names: tuple
+    lig_origin_body: np.ndarray            # (n_lig,) index into BODIES
+    lig_origin: np.ndarray                 # (n_lig, 3) m, in the origin body frame
+    lig_insertion_body: np.ndarray         # (n_lig,)
+    lig_insertion: np.ndarray              # (n_lig, 3) m
+    ligament_stiffness: np.ndarray         # (n_lig,) N per unit strain
+    ligament_slack_length: np.ndarray      # (n_lig,) m
+    lig_transition_strain: np.ndarray      # (n_lig,)
+    lig_wrap: np.ndarray                   # (n_lig,) index into wrap spheres or -1
+    wrap_centre: np.ndarray                # (n_wrap, 3) femur frame, m
+    wrap_radius: np.ndarray                # (n_wrap,) m
+    # patellar path and quadriceps
+    patella_path_centre: np.ndarray        # (2,) femur frame x, y of the path circle, m
+    patella_path_radius: float             # m
+    patella_tilt_ratio: float              # patellar tilt per radian of pole travel
+    patella_lateral: float                 # m
+    patella_range: tuple                   # (min, max) m
+    quad_patella_point: np.ndarray         # (3,) patella frame
+    quad_femur_point: np.ndarray           # (3,) femur frame
+    quadriceps_tone: float                 # N
+    reference_strain: dict = field(default_factory=dict)
+
+    @property
+    def n_faces(self) -> int:
+        return len(self.face_area)
+
+    def ligament_index(self, name: str) -> int:
+        """Index of a bundle; a bad name raises KeyError listing the valid ones."""
+        try:
+            return self.ligament_names.index(name)
+        except ValueError:
+            raise KeyError(f"unknown ligament {name!r}; valid names: {list(self.ligament_names)}") from None
+
+    def with_overrides(self, body_mass=None, cartilage_stiffness=None, stiffness=None, slack_length=None):
+        """A copy with some parameters replaced (SI units); values are validated."""
+        problems = []
+        changes = {}
+        if body_mass is not None:
+            if not (math.isfinite(body_mass) and 1.0 <= body_mass <= 500.0):
+                problems.append(f"body_mass = {body_mass!r}: must be in [1, 500] kg")
+            changes["body_mass"] = float(body_mass)
+        if cartilage_stiffness is not None:
+            if not (math.isfinite(cartilage_stiffness) and 1e8 <= cartilage_stiffness <= 1e14):
+                problems.append(f"cartilage_stiffness = {cartilage_stiffness!r}: must be in [1e8, 1e14] N/m3")
+            changes["cartilage_stiffness"] = float(cartilage_stiffness)
+        for label, values, attr, lo, hi, unit in (
+            ("stiffness", stiffness, "ligament_stiffness", 0.0, 1e6, "N/strain"),
+            ("slack_length", slack_length, "ligament_slack_length", 1e-3, 0.5, "m"),
+        ):
+            if not values:
+                continue
+            arr = getattr(self, attr).copy()
+            for name, value in values.items():
+                if name not in self.ligament_names:
+                    problems.append(f"ligament {name!r}: unknown; valid names: {list(self.ligament_names)}")
+                    continue
+                if not (math.isfinite(value) and lo <= value <= hi):
+                    problems.append(f"ligament.{name}.{label} = {value!r}: must be in [{lo}, {hi}] {unit}")
+                    continue
+                arr[self.ligament_names.index(name)] = float(value)
+            changes[attr] = arr
+        if problems:
+            raise ModelValidationError(self.source + " (overrides)", problems)
+        return dataclasses.replace(self, **changes)
+
+
+class _Reader:
+    """Collects every problem of a model file instead of stopping at the first."""
+
+    def __init__(self, source):
+        self.source = source
+        self.problems = []
+
+    def get(self, table, key, path, kind=float, lo=None, hi=None, unit="", default=None, length=None):
+        if key not in table:
+            if default is not None:
+                return default
+            self.problems.append(f"{path}.{key}: missing")
+            return None
+        value = table[key]
+        where = f"{path}.{key}"
+        if kind is float:
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+                self.problems.append(f"{where} = {value!r}: must be a finite number" + (f" in {unit}" if unit else ""))
+                return None
+            value = float(value)
+            if (lo is not None and value < lo) or (hi is not None and value > hi):
+                self.problems.append(f"{where} = {value!r}: must be in [{lo:g}, {hi:g}]" + (f" {unit}" if unit else ""))
+                return None
+            return value
+        if kind is list:
+            ok = isinstance(value, list) and all(
+                isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in value)
+            if not ok or (length is not None and len(value) != length):
+                n = f"{length} " if length is not None else ""
+                self.problems.append(f"{where} = {value!r}: must be a list of {n}finite numbers" + (f" ({unit})" if unit else ""))
+                return None
+            arr = np.array(value, dtype=float)
+            if (lo is not None and arr.min() < lo) or (hi is not None and arr.max() > hi):
+                self.problems.append(f"{where} = {value!r}: entries must be in [{lo:g}, {hi:g}]" + (f" {unit}" if unit else ""))
+                return None
+            return arr
+        if kind is str:
+            if not isinstance(value, str):
+                self.problems.append(f"{where} = {value!r}: must be a string")
+                return None
+            return value
+        raise TypeError(kind)
+
+    def table(self, data, key, path=""):
+        value = data.get(key)
+        if not isinstance(value, dict):
+            self.problems.append(f"{path}{key}: missing table")
+            return {}
+        return value
+
+
+def load_model(path=None, femur_surface=None) -> KneeModel:
+    """Load and validate a knee model data file (TOML).
+
+    Args:
+        path: model file; None = the bundled default.
+        femur_surface: optional STL path replacing the file's femoral surface.
+    Raises:
+        ModelValidationError: naming the file, each bad field and its allowed range.
+        FileNotFoundError: the file does not exist.
+    """
+    path = Path(path) if path is not None else default_model_path()
+    if not path.is_file():
+        raise FileNotFoundError(f"knee model file {path} does not exist")
+    try:
+        data = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise ModelValidationError(path, [f"not valid TOML: {exc}"]) from None
+    r = _Reader(path)
+
+    model_t = r.table(data, "model")
+    body_mass = r.get(model_t, "body_mass", "model", lo=1.0, hi=500.0, unit="kg")
+    flex_range = r.get(model_t, "flexion_range_deg", "model", kind=list, lo=-30.0, hi=160.0, unit="deg", length=2)
+    if model_t.get("side", "right") != "right":
+        r.problems.append(f"model.side = {model_t.get('side')!r}: only 'right' is supported")
+    frames = r.table(data, "frames")
+    knee_centre = r.get(frames, "knee_centre", "frames", kind=list, lo=-2.0, hi=2.0, unit="m", length=3)
+
+    # femoral surface
+    fs = r.table(data, "femur_surface")
+    source = femur_surface if femur_surface is not None else fs.get("source", "parametric")
+    mesh = None
+    if source == "parametric":
+        condyles = {}
+        for side in COMPARTMENTS:
+            t = r.table(fs, side, "femur_surface.")
+            p = f"femur_surface.{side}"
+            condyles[side] = dict(
+                centre=r.get(t, "centre", p, kind=list, lo=-2.0, hi=2.0, unit="m", length=3),
+                sagittal_radius_distal=r.get(t, "sagittal_radius_distal", p, lo=0.005, hi=0.1, unit="m"),
+                sagittal_radius_slope=r.get(t, "sagittal_radius_slope", p, lo=-0.05, hi=0.05, unit="m/rad"),
+                frontal_radius=r.get(t, "frontal_radius", p, lo=0.003, hi=0.1, unit="m"),
+                phi_range=r.get(t, "phi_range_deg", p, kind=list, lo=-90.0, hi=180.0, unit="deg", length=2),
+                half_width=r.get(t, "half_width", p, lo=0.002, hi=0.05, unit="m"),
+            )
+        edge = r.get(fs, "mesh_edge", "femur_surface", lo=2e-4, hi=5e-3, unit="m")
+        if not r.problems:
+            for c in condyles.values():
+                c["phi_range"] = np.radians(c["phi_range"])
+                if c["half_width"] >= c["frontal_radius"]:
+                    r.problems.append("femur_surface: half_width must be smaller than frontal_radius")
+            if not r.problems:
+                mesh = geometry.condyle_mesh(condyles, edge)
+    else:
+        stl_path = Path(source)
+        if not stl_path.is_absolute() and femur_surface is None:
+            stl_path = path.parent / stl_path
+        stl_origin = r.get(fs, "stl_origin", "femur_surface", kind=list, lo=-2.0, hi=2.0, unit="m", length=3)
+        if not stl_path.is_file():
+            r.problems.append(f"femur_surface.source = {str(source)!r}: STL file not found")
+        elif stl_origin is not None:
+            try:
+                mesh = geometry.load_stl(stl_path, stl_origin)
+            except Exception as exc:  # a broken STL is a model error, reported with the rest
+                r.problems.append(f"femur_surface.source = {str(source)!r}: cannot read STL ({exc})")
+
+    # plateaus
+    tp = r.table(data, "tibial_plateaus")
+    gap = r.get(tp, "gap", "tibial_plateaus", lo=-0.01, hi=0.01, unit="m", default=0.0)
+    slopes = {}
+    for side in COMPARTMENTS:
+        t = r.table(tp, side, "tibial_plateaus.")
+        p = f"tibial_plateaus.{side}"
+        slopes[side] = (
+            r.get(t, "posterior_slope_deg", p, lo=-20.0, hi=20.0, unit="deg"),
+            r.get(t, "side_slope_deg", p, lo=-20.0, hi=20.0, unit="deg"),
+        )
+    contact_t = r.table(data, "contact")
+    k_cart = r.get(contact_t, "cartilage_stiffness", "contact", lo=1e8, hi=1e14, unit="N/m3")
+
+    # wrap spheres
+    wrap_names, wrap_centre, wrap_radius = [], [], []
+    for i, w in enumerate(data.get("wrap_sphere", [])):
+        p = f"wrap_sphere[{i}]"
+        wrap_names.append(r.get(w, "name", p, kind=str))
+        if w.get("body", "femur") != "femur":
+            r.problems.append(f"{p}.body = {w.get('body')!r}: wrap spheres are fixed to the femur")
+        wrap_centre.append(r.get(w, "centre", p, kind=list, lo=-2.0, hi=2.0, unit="m", length=3))
+        wrap_radius.append(r.get(w, "radius", p, lo=1e-3, hi=0.1, unit="m"))
+
+    # ligaments
+    defaults = data.get("ligament_defaults", {})
+    e_t_default = r.get(defaults, "transition_strain", "ligament_defaults", lo=1e-3, hi=0.2, default=0.03)
+    ligs = data.get("ligament", [])
+    by_name = {}
+    for i, lig in enumerate(ligs):
+        name = lig.get("name")
+        if name not in LIGAMENT_NAMES:
+            r.problems.append(f"ligament[{i}].name = {name!r}: must be one of {list(LIGAMENT_NAMES)}")
+            continue
+        if name in by_name:
+            r.problems.append(f"ligament[{i}].name = {name!r}: duplicate bundle")
+        p = f"ligament.{name}"
+        ends = []
+        for end in ("origin", "insertion"):
+            e = lig.get(end)
+            if not isinstance(e, dict) or e.get("body") not in BODIES:
+                r.problems.append(f"{p}.{end}: needs body (one of {list(BODIES)}) and point [x, y, z] in m")
+                ends.append((None, None))
+                continue
+            ends.append((BODIES.index(e["body"]), r.get(e, "point", f"{p}.{end}", kind=list, lo=-2.0, hi=2.0, unit="m", length=3)))
+        entry = dict(
+            ends=ends,
+            stiffness=r.get(lig, "stiffness", p, lo=0.0, hi=1e6, unit="N/strain"),
+            transition_strain=r.get(lig, "transition_strain", p, lo=1e-3, hi=0.2, default=e_t_default),
+            wrap=-1,
+        )
+        if ("slack_length" in lig) == ("reference_strain" in lig):
+            r.problems.append(f"{p}: give exactly one of slack_length (m) or reference_strain (1)")
+        elif "slack_length" in lig:
+            entry["slack_length"] = r.get(lig, "slack_length", p, lo=1e-3, hi=0.5, unit="m")
+        else:
+            entry["reference_strain"] = r.get(lig, "reference_strain", p, lo=-0.5, hi=0.5, unit="(strain)")
+        if "wrap" in lig:
+            if lig["wrap"] not in wrap_names:
+                r.problems.append(f"{p}.wrap = {lig['wrap']!r}: unknown wrap sphere; defined: {wrap_names}")
+            else:
+                entry["wrap"] = wrap_names.index(lig["wrap"])
+        if ends[0][0] is not None and ends[1][0] is not None:
+            pair = {BODIES[ends[0][0]], BODIES[ends[1][0]]}
+            allowed = ({"femur", "tibia"}, {"patella", "tibia"})
+            if pair not in allowed:
+                r.problems.append(f"{p}: bundles connect femur-tibia or patella-tibia, not {sorted(pair)}")
+        by_name[name] = entry
+    missing = [n for n in LIGAMENT_NAMES if n not in by_name]
+    if missing:
+        r.problems.append(f"ligament: bundles missing: {missing} (all 18 are required)")
+
+    pat = r.table(data, "patella")
+    pat_centre = r.get(pat, "path_centre", "patella", kind=list, lo=-2.0, hi=2.0, unit="m", length=2)
+    pat_radius = r.get(pat, "path_radius", "patella", lo=0.02, hi=0.15, unit="m")
+    pat_ratio = r.get(pat, "tilt_ratio", "patella", lo=0.0, hi=2.0)
+    pat_lat = r.get(pat, "lateral", "patella", lo=-0.1, hi=0.1, unit="m")
+    pat_range = r.get(pat, "position_range", "patella", kind=list, lo=-2.0, hi=2.0, unit="m", length=2)
+    quad = r.table(data, "quadriceps")
+    quad_p = r.get(quad, "patella_point", "quadriceps", kind=list, lo=-0.2, hi=0.2, unit="m", length=3)
+    quad_f = r.get(quad, "femur_point", "quadriceps", kind=list, lo=-2.0, hi=2.0, unit="m", length=3)
+    tone = r.get(quad, "tone", "quadriceps", lo=0.0, hi=2000.0, unit="N")
+
+    if pat_range is not None and pat_centre is not None and pat_radius is not None:
+        if pat_range[0] >= pat_range[1] or pat_range[0] < pat_centre[1] - pat_radius or pat_range[1] > pat_centre[1] + pat_radius:
+            r.problems.append(f"patella.position_range = {pat_range.tolist()}: must be increasing and within "
+                              f"path_centre.y +/- path_radius = [{pat_centre[1] - pat_radius:.4f}, {pat_centre[1] + pat_radius:.4f}] m")
+    if r.problems:
+        raise ModelValidationError(path, r.problems)
+
+    # plateau planes through the lowest femoral point of each compartment at full extension
+    centres_T = mesh.face_centre - knee_centre
+    normals, offsets = [], []
+    for ci, side in enumerate(COMPARTMENTS):
+        posterior, side_slope = np.radians(slopes[side])
+        # height h(x, z) = tan(posterior)*x + sign*tan(side)*z; medial descends towards -z
+        sign = 1.0 if side == "medial" else -1.0
+        n = np.array([-math.tan(posterior), 1.0, -sign * math.tan(side_slope)])
+        n /= np.linalg.norm(n)
+        sel = mesh.face_compartment == ci
+        if not sel.any():
+            raise ModelValidationError(path, [f"femur_surface: no faces in the {side} compartment"])
+        normals.append(n)
+        offsets.append(float(np.min(centres_T[sel] @ n)) - gap)
+
+    names = LIGAMENT_NAMES
+    lig_origin_body = np.array([by_name[n]["ends"][0][0] for n in names])
+    lig_origin = np.array([by_name[n]["ends"][0][1] for n in names])
+    lig_ins_body = np.array([by_name[n]["ends"][1][0] for n in names])
+    lig_ins = np.array([by_name[n]["ends"][1][1] for n in names])
+    wrap_idx = np.array([by_name[n]["wrap"] for n in names])
+    wrap_centre = np.array(wrap_centre).reshape(-1, 3)
+    wrap_radius = np.array(wrap_radius, dtype=float)
+
+    model = KneeModel(
+        source=str(path), name=str(model_t.get("name", path.stem)), body_mass=body_mass,
+        flexion_range=tuple(np.radians(flex_range)), knee_centre=knee_centre,
+        face_centre=mesh.face_centre, face_area=mesh.face_area, face_compartment=mesh.face_compartment,
+        mesh_vertices=mesh.vertices, mesh_faces=mesh.faces,
+        plane_normal=np.array(normals), plane_offset=np.array(offsets), cartilage_stiffness=k_cart,
+        ligament_names=names, lig_origin_body=lig_origin_body, lig_origin=lig_origin,
+        lig_insertion_body=lig_ins_body, lig_insertion=lig_ins,
+        ligament_stiffness=np.array([by_name[n]["stiffness"] for n in names]),
+        ligament_slack_length=np.zeros(len(names)),
+        lig_transition_strain=np.array([by_name[n]["transition_strain"] for n in names]),
+        lig_wrap=wrap_idx, wrap_centre=wrap_centre, wrap_radius=wrap_radius,
+        patella_path_centre=pat_centre, patella_path_radius=pat_radius, patella_tilt_ratio=pat_ratio,
+        patella_lateral=pat_lat,
+        patella_range=tuple(pat_range), quad_patella_point=quad_p, quad_femur_point=quad_f,
+        quadriceps_tone=tone,
+        reference_strain={n: by_name[n]["reference_strain"] for n in names if "reference_strain" in by_name[n]},
+    )
+    # slack lengths from reference strains at the reference pose (all coordinates zero)
+    from .ligaments import reference_lengths  # local import: ligaments depends on this module's types
+
+    ref_len = reference_lengths(model)
+    slack = np.array([
+        by_name[n]["slack_length"] if "slack_length" in by_name[n]
+        else ref_len[i] / (1.0 + by_name[n]["reference_strain"]) for i, n in enumerate(names)])
+    return dataclasses.replace(model, ligament_slack_length=slack)

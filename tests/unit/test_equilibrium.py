@@ -1,0 +1,50 @@
+"""Equilibrium solver: exact Jacobian, residual at the solution, errors."""
+
+import numpy as np
+import pytest
+
+from knee_fmu import EquilibriumError, TibiaLoad, check_jacobian, solve_equilibrium
+from knee_fmu.equilibrium import residual
+
+
+def test_jacobian_matches_finite_differences(model, unloaded_30):
+    err, scale = check_jacobian(model, unloaded_30.q, model.quadriceps_tone, step=1e-8)
+    assert err < 2e-3 * scale
+
+
+def test_residual_vanishes_at_solution(model, unloaded_30):
+    r = residual(model, unloaded_30.q, model.quadriceps_tone)
+    assert np.all(np.abs(r[2:]) <= 1e-3)     # forces [N]
+    assert np.all(np.abs(r[:2]) <= 1e-4)     # moments [N.m]
+
+
+def test_loaded_equilibrium_balances_the_load(model, unloaded_30):
+    load = TibiaLoad(force=(100.0, 0.0, 0.0))
+    res = solve_equilibrium(model, unloaded_30.q[0], load=load, warm_start=unloaded_30)
+    # the knee structures' reaction cancels the external load in the free directions
+    assert res.reaction_force[0] == pytest.approx(-100.0, abs=0.05)
+    # an anterior load moves the tibia anteriorly
+    assert res.q[3] > unloaded_30.q[3]
+
+
+def test_warm_start_is_deterministic(model, unloaded_30):
+    a = solve_equilibrium(model, np.radians(31.0), warm_start=unloaded_30.q)
+    b = solve_equilibrium(model, np.radians(31.0), warm_start=unloaded_30.q)
+    assert np.array_equal(a.q, b.q)
+
+
+def test_non_convergence_raises_with_residual(model):
+    with pytest.raises(EquilibriumError) as err:
+        solve_equilibrium(model, np.radians(30.0), max_iterations=1)
+    assert err.value.residual is not None and err.value.last_iterate.shape == (7,)
+
+
+@pytest.mark.parametrize("kwargs, field", [
+    (dict(flexion=float("nan")), "knee.flexion"),
+    (dict(flexion=3.0), "knee.flexion"),
+    (dict(flexion=0.2, quadriceps_force=-1.0), "quadriceps.force"),
+    (dict(flexion=0.2, load=TibiaLoad(force=(float("inf"), 0, 0))), "tibia.load.force"),
+])
+def test_bad_inputs_name_the_field(model, kwargs, field):
+    with pytest.raises(ValueError, match=field.replace(".", r"\.")):
+        solve_equilibrium(model, **kwargs)

@@ -1,0 +1,72 @@
+"""Model file loading and validation."""
+
+import re
+
+import numpy as np
+import pytest
+
+from knee_fmu import LIGAMENT_NAMES, ModelValidationError, default_model_path, load_model
+
+from ..conftest import REFERENCE_STL
+
+
+def test_default_model_has_all_bundles(model):
+    assert model.ligament_names == LIGAMENT_NAMES
+    assert np.all(model.ligament_slack_length > 0)
+    # patellar tendon keeps Table 1's slack lengths [m]
+    assert model.ligament_slack_length[-3:].tolist() == [0.053, 0.048, 0.053]
+
+
+def test_reference_strain_defines_slack_length(model):
+    from knee_fmu.ligaments import reference_lengths
+
+    i = model.ligament_index("aACL")
+    assert reference_lengths(model)[i] / model.ligament_slack_length[i] - 1 == pytest.approx(model.reference_strain["aACL"])
+
+
+def test_mesh_resolves_a_few_mm_patch(model):
+    tri = model.mesh_vertices[model.mesh_faces]
+    edges = np.linalg.norm(tri - np.roll(tri, 1, axis=1), axis=2)
+    assert np.median(edges) <= 1.5e-3
+
+
+def _write(tmp_path, text):
+    p = tmp_path / "bad.toml"
+    p.write_text(text)
+    return p
+
+
+def test_bad_file_lists_every_problem(tmp_path):
+    text = default_model_path().read_text()
+    text = text.replace("stiffness = 3600.0", "stiffness = -5.0", 1)
+    text = text.replace("cartilage_stiffness = 1.0e11", "cartilage_stiffness = 7")
+    text = re.sub(r'\[\[ligament\]\]\nname = "LCL"', '[[ligament]]\nname = "XYZ"', text)
+    with pytest.raises(ModelValidationError) as err:
+        load_model(_write(tmp_path, text))
+    msg = str(err.value)
+    assert "bad.toml" in msg
+    assert "ligament.aACL.stiffness = -5.0: must be in [0, 1e+06] N/strain" in msg
+    assert "contact.cartilage_stiffness = 7.0: must be in [1e+08, 1e+14] N/m3" in msg
+    assert "'LCL'" in msg and "missing" in msg
+    assert len(err.value.problems) >= 4
+
+
+def test_missing_file():
+    with pytest.raises(FileNotFoundError, match="does not exist"):
+        load_model("/nonexistent/knee.toml")
+
+
+def test_overrides_validate_and_apply(model):
+    m2 = model.with_overrides(slack_length={"aACL": 0.03}, stiffness={"LCL": 1000.0})
+    assert m2.ligament_slack_length[0] == 0.03 and m2.ligament_stiffness[model.ligament_index("LCL")] == 1000.0
+    assert model.ligament_slack_length[0] != 0.03            # the original is untouched
+    with pytest.raises(ModelValidationError, match="unknown"):
+        model.with_overrides(stiffness={"ACL": 1.0})
+
+
+@pytest.mark.skipif(not REFERENCE_STL.is_file(), reason="../shared/reference is not present (reference STL test)")
+def test_reference_stl_replaces_the_surface():
+    m = load_model(femur_surface=str(REFERENCE_STL))
+    assert m.n_faces == 29782
+    assert m.face_area.sum() == pytest.approx(0.0069905, rel=1e-3)
+    assert set(np.unique(m.face_compartment)) == {0, 1}
