@@ -27,10 +27,17 @@ class CompartmentContact:
 
 
 def face_depths(model, R_FT, p_FT):
-    """Penetration depth (m) of every femoral face centre below its plateau plane (real pose)."""
-    c_T = (model.face_centre - p_FT) @ R_FT           # row-vector form of R^T (c - p)
-    n = model.plane_normal[model.face_compartment]
-    return model.plane_offset[model.face_compartment] - np.sum(c_T * n, axis=1)
+    """Penetration depth (m) of every femoral face centre below its plateau plane (real pose).
+
+    Faces are stored grouped by compartment, so each plane needs one matrix-vector product:
+    depth = offset - (R n) . (c - p) with the plane normal n rotated into the femur frame.
+    """
+    n_medial = model.n_medial_faces
+    depth = np.empty(model.n_faces)
+    for ci, part in ((0, slice(0, n_medial)), (1, slice(n_medial, None))):
+        n_F = R_FT @ model.plane_normal[ci]
+        depth[part] = model.plane_offset[ci] + float(p_FT @ n_F) - model.face_centre[part] @ n_F
+    return depth
 
 
 def active_faces(model, kin, margin=0.0):

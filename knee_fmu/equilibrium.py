@@ -22,6 +22,8 @@ COMPLEX_STEP = 1e-20
 ROTATIONAL = np.array([True, True, False, False, False, False])   # over FREE: adduction, internal_rotation
 MAX_STEP_ROT = 0.05      # rad per Newton step
 MAX_STEP_TRANS = 0.002   # m per Newton step
+MAX_STEP_PATELLA = 0.005  # m per Newton step
+STEP_LIMIT = np.array([MAX_STEP_ROT, MAX_STEP_ROT, MAX_STEP_TRANS, MAX_STEP_TRANS, MAX_STEP_TRANS, MAX_STEP_PATELLA])
 MOMENT_WEIGHT = 20.0     # 1/m: moments weighted as forces at 50 mm in the merit function
 
 
@@ -192,10 +194,9 @@ def _levenberg_marquardt_step(model, q, r, jac, m0, quadriceps_force, load):
     jw, rw = w[:, None] * jac, w * r
     jtj, g = jw.T @ jw, jw.T @ rw
     mu = 1e-6 * np.trace(jtj) / len(g)
-    limit = np.where(ROTATIONAL, MAX_STEP_ROT, MAX_STEP_TRANS)
     for _ in range(16):
         dx = np.linalg.solve(jtj + mu * np.diag(np.diag(jtj) + 1e-12), -g)
-        dx *= min(1.0, float(np.min(limit / np.maximum(np.abs(dx), 1e-300))))
+        dx *= min(1.0, float(np.min(STEP_LIMIT / np.maximum(np.abs(dx), 1e-300))))
         trial = _accept(model, q, dx, m0, 0.0, quadriceps_force, load)
         if trial is not None:
             return trial
@@ -217,11 +218,8 @@ def _newton(model, q, quadriceps_force, load, tol, mtol, max_iter):
             dx = np.linalg.solve(jac, -r)
         except np.linalg.LinAlgError:
             dx = np.linalg.lstsq(jac, -r, rcond=1e-12)[0]
-        # limit the tibia's step as a whole and the patella's on its own: they couple weakly
-        limit = np.where(ROTATIONAL, MAX_STEP_ROT, MAX_STEP_TRANS)
-        ratio = limit / np.maximum(np.abs(dx), 1e-300)
-        dx[:5] *= min(1.0, float(np.min(ratio[:5])))
-        dx[5] *= min(1.0, float(ratio[5]))
+        # limit the step length, keeping its direction
+        dx *= min(1.0, float(np.min(STEP_LIMIT / np.maximum(np.abs(dx), 1e-300))))
         m0 = _merit(r)
         trial = _line_search(model, q, dx, m0, quadriceps_force, load)
         if trial is None:

@@ -100,6 +100,11 @@ class KneeModel:
     def n_faces(self) -> int:
         return len(self.face_area)
 
+    @property
+    def n_medial_faces(self) -> int:
+        """Faces are grouped: the first n_medial_faces are medial, the rest lateral."""
+        return int(np.searchsorted(self.face_compartment, 1))
+
     def ligament_index(self, name: str) -> int:
         """Index of a bundle; a bad name raises KeyError listing the valid ones."""
         try:
@@ -346,6 +351,10 @@ def load_model(path=None, femur_surface=None) -> KneeModel:
     if r.problems:
         raise ModelValidationError(path, r.problems)
 
+    # group faces by compartment (medial first) so that contact works on contiguous blocks
+    order = np.argsort(mesh.face_compartment, kind="stable")
+    mesh = geometry.SurfaceMesh(mesh.vertices, mesh.faces[order], mesh.face_centre[order], mesh.face_area[order],
+                                mesh.face_compartment[order])
     # plateau planes through the lowest femoral point of each compartment at full extension
     centres_T = mesh.face_centre - knee_centre
     normals, offsets = [], []

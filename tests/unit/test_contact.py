@@ -22,6 +22,7 @@ def flat_patch_model(model, depth, side=0, n=10, edge=0.001):
     centres = pts.reshape(-1, 3) + model.knee_centre          # tibia frame = femur frame at q = 0
     return dataclasses.replace(model, face_centre=centres, face_area=np.full(n * n, edge * edge),
                                face_compartment=np.full(n * n, side, dtype=np.int8)), centre_T
+    # (a one-compartment patch: all faces belong to `side`)
 
 
 @pytest.mark.parametrize("depth", [1e-5, 2e-4])
