@@ -180,7 +180,7 @@ def _accept(model, q, dx, m0, alpha, quadriceps_force, load):
 def _line_search(model, q, dx, m0, quadriceps_force, load):
     """Backtracking along the Newton direction; None when no step length reduces the merit."""
     alpha = 1.0
-    for _ in range(10):
+    for _ in range(9):
         trial = _accept(model, q, alpha * dx, m0, alpha, quadriceps_force, load)
         if trial is not None:
             return trial
@@ -221,7 +221,14 @@ def _newton(model, q, quadriceps_force, load, tol, mtol, max_iter):
         # limit the step length, keeping its direction
         dx *= min(1.0, float(np.min(STEP_LIMIT / np.maximum(np.abs(dx), 1e-300))))
         m0 = _merit(r)
-        trial = _line_search(model, q, dx, m0, quadriceps_force, load)
+        # the full step usually succeeds: evaluate it with its Jacobian so that it is reused
+        trial = q.copy()
+        trial[FREE] += dx
+        r_trial, jac_trial = residual_and_jacobian(model, trial, quadriceps_force, load)
+        if np.all(np.isfinite(r_trial)) and _merit(r_trial) < (1.0 - 1e-4) * m0:
+            q, r, jac = trial, r_trial, jac_trial
+            continue
+        trial = _line_search(model, q, 0.5 * dx, m0, quadriceps_force, load)
         if trial is None:
             trial = _levenberg_marquardt_step(model, q, r, jac, m0, quadriceps_force, load)
         if trial is None:

@@ -24,22 +24,30 @@ FREE = np.arange(1, 7)          # indices of the coordinates solved for (flexion
 N_COORD = 7
 
 
-def rot_x(a):
+def _rot(a, i, j):
+    """Rotation by a (batched) about the axis completing (i, j): fills one (B,3,3) array."""
+    a = np.asarray(a)
     c, s = np.cos(a), np.sin(a)
-    o, one = np.zeros_like(a), np.ones_like(a)
-    return np.stack([np.stack([one, o, o], -1), np.stack([o, c, -s], -1), np.stack([o, s, c], -1)], -2)
+    R = np.zeros(a.shape + (3, 3), dtype=np.result_type(a, float))
+    k = 3 - i - j
+    R[..., k, k] = 1.0
+    R[..., i, i] = c
+    R[..., j, j] = c
+    R[..., i, j] = -s
+    R[..., j, i] = s
+    return R
+
+
+def rot_x(a):
+    return _rot(a, 1, 2)
 
 
 def rot_y(a):
-    c, s = np.cos(a), np.sin(a)
-    o, one = np.zeros_like(a), np.ones_like(a)
-    return np.stack([np.stack([c, o, s], -1), np.stack([o, one, o], -1), np.stack([-s, o, c], -1)], -2)
+    return _rot(a, 2, 0)
 
 
 def rot_z(a):
-    c, s = np.cos(a), np.sin(a)
-    o, one = np.zeros_like(a), np.ones_like(a)
-    return np.stack([np.stack([c, -s, o], -1), np.stack([s, c, o], -1), np.stack([o, o, one], -1)], -2)
+    return _rot(a, 0, 1)
 
 
 def rotation_zxy(z, x, y):
@@ -57,11 +65,12 @@ def euler_zxy(R):
 
 def cross(a, b):
     """Cross product along the last axis (complex-safe, broadcasting)."""
-    return np.stack([
-        a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1],
-        a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
-        a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0],
-    ], axis=-1)
+    a, b = np.broadcast_arrays(a, b)
+    out = np.empty(a.shape, dtype=np.result_type(a, b))
+    out[..., 0] = a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1]
+    out[..., 1] = a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2]
+    out[..., 2] = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+    return out
 
 
 def norm(v):
@@ -104,9 +113,10 @@ def patella_path(model, s):
     radius = model.patella_path_radius
     v = s - cy
     root = np.sqrt(radius * radius - v * v)
-    one = np.ones_like(s)
-    pole = np.stack([cx + root, s, model.patella_lateral * one], -1)
-    dpole = np.stack([-v / root, one, 0.0 * one], -1)
+    pole = np.empty(np.shape(s) + (3,), dtype=np.result_type(s, float))
+    pole[..., 0], pole[..., 1], pole[..., 2] = cx + root, s, model.patella_lateral
+    dpole = np.zeros_like(pole)
+    dpole[..., 0], dpole[..., 1] = -v / root, 1.0
     tilt = model.patella_tilt_ratio * np.arcsin(-v / radius)
     dtilt = -model.patella_tilt_ratio / root
     return pole, dpole, tilt, dtilt

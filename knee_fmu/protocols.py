@@ -69,10 +69,15 @@ class LaxityResult:
 def passive_flexion(model, max_deg=100, step_deg=1.0, required_deg=90, quadriceps_force=None, progress=None):
     """Passive flexion from 0 deg in steps, warm-started; stops quietly past ``required_deg``."""
     angles, results, failed = [], [], None
-    prev = None
     for deg in np.arange(0.0, max_deg + 1e-9, step_deg):
+        # warm start: linear extrapolation of the last two solutions
+        start = None
+        if len(results) >= 2:
+            start = 2.0 * results[-1].q - results[-2].q
+        elif results:
+            start = results[-1].q
         try:
-            res = solve_equilibrium(model, np.radians(deg), quadriceps_force, warm_start=prev)
+            res = solve_equilibrium(model, np.radians(deg), quadriceps_force, warm_start=start)
         except EquilibriumError:
             if deg <= required_deg:
                 raise
@@ -80,7 +85,6 @@ def passive_flexion(model, max_deg=100, step_deg=1.0, required_deg=90, quadricep
             break
         angles.append(deg)
         results.append(res)
-        prev = res
         if progress is not None:
             progress()
     return PassiveFlexion(np.array(angles), results, failed)
