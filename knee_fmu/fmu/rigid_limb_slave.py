@@ -1,0 +1,255 @@
+"""pythonfmu adapter: the rigid-limb gait model as an FMI 2.0 co-simulation slave.
+
+Thin adapter over :mod:`knee_fmu.gait` (no physics here).  Each ``do_step``
+evaluates the limb at the end of the step, ``t + h`` (t = 0 is right heel
+strike plus ``start_phase`` cycles), using the knee's outputs received at
+the last communication point.  Outputs use the names and units of the
+KneeModel inputs (DESIGN.md).
+
+Build with the package bundled in resources (done by ``build_fmu.py``) and
+the model options in :data:`BUILD_OPTIONS`.  Imported as
+``knee_fmu.fmu.rigid_limb_slave`` it uses its parent package; as the FMU's
+``resources/rigid_limb_slave.py`` it imports the bundled copy named in
+``_BUNDLED_PACKAGE`` (pythonfmu 0.7.0 turns any exception into fmi2Fatal,
+so nothing here raises into the wrapper: problems are logged and the step is
+discarded).
+"""
+
+from __future__ import annotations
+
+import importlib
+import math
+from pathlib import Path
+
+import numpy as np
+from pythonfmu import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Real, String
+from pythonfmu.enums import Fmi2Status
+
+_BUNDLED_PACKAGE = "knee_fmu"  # build_fmu.py rewrites this line in the FMU's copy
+
+
+def _import_gait():
+    """knee_fmu.gait: from the parent package, else from the copy bundled in resources."""
+    package = globals().get("__package__") or ""
+    root = package[: -len(".fmu")] if package.endswith(".fmu") else _BUNDLED_PACKAGE
+    return importlib.import_module(root + ".gait")
+
+
+_gait = _import_gait()
+anthropometry, limb, normative = _gait.anthropometry, _gait.limb, _gait.normative
+
+#: model options build_fmu.py should pass to pythonfmu (state is the registered variables)
+BUILD_OPTIONS = {"canGetAndSetFMUstate": True, "canSerializeFMUstate": True}
+
+#: (name, unit, start, description)
+PARAMETERS = (
+    ("body_mass", "kg", 77.5, "subject mass; scales segment masses and the ground reaction"),
+    ("height", "m", 1.76, "subject stature; scales lengths (1.76 m = normative subject, unscaled)"),
+    ("cycle_duration", "s", 0.0, "gait cycle duration; 0 = the cycle's own (1.0485 s normative)"),
+    ("start_phase", "1", 0.0, "phase of the cycle at t = 0 (0 = right heel strike), in [0, 1)"),
+)
+STRING_PARAMETERS = (
+    ("kinematics_file", "", "OpenSim IK .mot of the user's trial; empty = bundled normative cycle"),
+    ("grf_file", "", "OpenSim GRF .mot matching kinematics_file"),
+    ("sex", "female", "de Leva (1996) table: female or male"),
+)
+INPUTS = (
+    ("knee.extensor_moment_arm", "m", 0.045, "patellar-tendon moment arm from the knee"),
+    ("knee.flexion_moment", "N.m", 0.0, "knee moment about the flexion axis (reported only)"),
+    ("tibia.adduction", "rad", 0.0, "knee secondary rotation, places the shank"),
+    ("tibia.internal_rotation", "rad", 0.0, "knee secondary rotation, places the shank"),
+    ("tibia.anterior", "m", 0.0, "knee secondary translation, femur frame"),
+    ("tibia.superior", "m", 0.0, "knee secondary translation, femur frame"),
+    ("tibia.lateral", "m", 0.0, "knee secondary translation, femur frame"),
+    *((f"knee.reaction.force.{a}", "N", 0.0, "load of the knee structures on the tibia, tibia frame")
+      for a in "xyz"),
+    *((f"knee.reaction.moment.{a}", "N.m", 0.0, "moment of the knee structures on the tibia, tibia frame")
+      for a in "xyz"),
+)
+OUTPUTS = (
+    *((f"femur.position.{a}", "m", "femur origin (hip centre) in ground") for a in "xyz"),
+    *((f"femur.rotation.{a}", "rad", "femur orientation in ground, body-fixed Z-X-Y") for a in "zxy"),
+    ("knee.flexion", "rad", "prescribed tibiofemoral flexion"),
+    ("quadriceps.force", "N", "extensor moment / extensor moment arm, >= 0"),
+    *((f"tibia.load.force.{a}", "N", "external force on the tibia at its origin, tibia frame")
+      for a in "xyz"),
+    *((f"tibia.load.moment.{a}", "N.m", "external moment on the tibia at its origin, tibia frame")
+      for a in "xyz"),
+    ("gait.unbalanced_flexor_moment", "N.m", "required knee flexor moment no muscle supplies, >= 0"),
+    ("gait.extensor_moment", "N.m", "knee extensor moment the motion requires (negative = flexor)"),
+    ("gait.phase", "1", "gait cycle phase, 0 = right heel strike"),
+    *((f"gait.grf.{a}", "N", "ground reaction on the right foot, ground frame") for a in "xyz"),
+    ("gait.reaction_residual", "N", "|knee.reaction.force + tibia.load.force| at the last exchange"),
+)
+SECONDARY_INPUTS = tuple(f"tibia.{n}" for n in limb.SECONDARY)
+ARM_RANGE = (0.005, 0.15)  # m, accepted knee.extensor_moment_arm
+
+
+class RigidLimbGait(Fmi2Slave):
+    """Right-leg rigid-limb gait model driven by a normative (or user) walking cycle."""
+
+    author = "knee_fmu contributors"
+    description = ("Rigid right leg (pelvis, thigh, shank, foot; de Leva 1996) driven by a "
+                   "walking cycle; outputs the femur pose, knee flexion, the external load "
+                   "on the tibia and the quadriceps force for KneeModel.fmu")
+    license = "Apache-2.0"
+    version = "0.1.0"
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self._v = {}
+        for name, unit, start, desc in PARAMETERS:
+            self._add(Real, name, float(start), Fmi2Causality.parameter, f"[{unit}] {desc}",
+                      Fmi2Variability.fixed)
+        for name, start, desc in STRING_PARAMETERS:
+            self._add(String, name, start, Fmi2Causality.parameter, desc, Fmi2Variability.fixed)
+        for name, unit, start, desc in INPUTS:
+            self._add(Real, name, float(start), Fmi2Causality.input, f"[{unit}] {desc}")
+        for name, unit, desc in OUTPUTS:
+            self._add(Real, name, 0.0, Fmi2Causality.output, f"[{unit}] {desc}")
+        self._add(Boolean, "gait.in_stance", False, Fmi2Causality.output,
+                  "right foot on the ground", Fmi2Variability.discrete)
+        self._cycle = None
+        self._segments = None
+        self._last_arm = 0.045   # m, last knee.extensor_moment_arm inside ARM_RANGE
+
+    @classmethod
+    def variable_metadata(cls) -> dict:
+        """Per variable name: unit ('' = dimensionless) and min/max, for build_fmu.py."""
+        def unit(u):
+            return "" if u == "1" else u
+        meta = {}
+        for name, u, _, _ in PARAMETERS + INPUTS:
+            meta[name] = {"unit": unit(u)}
+        for name, u, _ in OUTPUTS:
+            meta[name] = {"unit": unit(u)}
+        meta["body_mass"].update(min=anthropometry.BODY_MASS_RANGE[0], max=anthropometry.BODY_MASS_RANGE[1])
+        meta["height"].update(min=anthropometry.HEIGHT_RANGE[0], max=anthropometry.HEIGHT_RANGE[1])
+        meta["cycle_duration"].update(min=0.0, max=5.0)
+        meta["start_phase"].update(min=0.0, max=1.0)
+        meta["knee.extensor_moment_arm"].update(min=ARM_RANGE[0], max=ARM_RANGE[1])
+        for n in ("quadriceps.force", "gait.unbalanced_flexor_moment", "gait.reaction_residual"):
+            meta[n]["min"] = 0.0
+        meta["gait.phase"].update(min=0.0, max=1.0)
+        return meta
+
+    # ---------------------------------------------------------------- variables
+
+    def _add(self, kind, name, start, causality, description, variability=None):
+        self._v[name] = start
+        kw = dict(causality=causality, description=description,
+                  getter=lambda n=name: self._v[n], setter=lambda x, n=name: self._v.__setitem__(n, x))
+        if variability is not None:
+            kw["variability"] = variability
+        self.register_variable(kind(name, **kw), nested=False)
+
+    # ---------------------------------------------------------------- life cycle
+
+    def _resolve(self, name: str) -> Path:
+        p = Path(self._v[name])
+        if not p.is_absolute() and not p.exists() and self.resources:
+            p = Path(self.resources) / p
+        if not p.is_file():
+            raise FileNotFoundError(f"{name}: file not found: {self._v[name]!r}")
+        return p
+
+    def _load(self):
+        """Load the cycle and the segment model from the parameters (raises on bad ones)."""
+        v = self._v
+        base = normative.load_cycle(resources=self.resources)
+        kin, grf = v["kinematics_file"].strip(), v["grf_file"].strip()
+        if bool(kin) != bool(grf):
+            raise ValueError("kinematics_file and grf_file must be given together (or both empty)")
+        if kin:
+            # the user's subject: normative geometry scaled to its height
+            scale = v["height"] / base.reference_height
+            cycle = normative.cycle_from_mot(self._resolve("kinematics_file"),
+                                             self._resolve("grf_file"),
+                                             base.geometry.scaled(scale), v["height"])
+        else:
+            cycle = base
+        if not (v["cycle_duration"] == 0.0 or 0.2 <= v["cycle_duration"] <= 5.0):
+            raise ValueError(f"cycle_duration must be 0 (own) or in [0.2, 5] s, got {v['cycle_duration']!r}")
+        if not 0.0 <= v["start_phase"] < 1.0:
+            raise ValueError(f"start_phase must be in [0, 1), got {v['start_phase']!r}")
+        self._segments = anthropometry.leg_segments(v["body_mass"], v["height"], cycle.geometry,
+                                                    cycle.reference_height, v["sex"])
+        self._cycle = cycle
+
+    def exit_initialization_mode(self):
+        try:
+            self._load()
+            self._evaluate(getattr(self, "_start_time", 0.0))
+            self._init_error = None
+        except Exception as exc:   # bad parameters or data files: every step is refused
+            self._cycle = None
+            self._init_error = f"initialization failed: {type(exc).__name__}: {exc}"
+            self.log(f"RigidLimbGait: {self._init_error}", Fmi2Status.error)
+
+    def setup_experiment(self, start_time, stop_time=None, tolerance=None):
+        self._start_time = float(start_time or 0.0)
+
+    def _duration(self) -> float:
+        return self._v["cycle_duration"] or self._cycle.duration
+
+    def _check_inputs(self):
+        v = self._v
+        for name, _, _, _ in INPUTS:
+            if not math.isfinite(v[name]):
+                raise ValueError(f"input {name} is not finite: {v[name]!r}")
+
+    def _moment_arm(self) -> float:
+        """The knee's moment arm (m) if in ARM_RANGE, else the last one that was (logged once)."""
+        arm = self._v["knee.extensor_moment_arm"]
+        if ARM_RANGE[0] <= arm <= ARM_RANGE[1]:
+            self._last_arm = arm
+            return arm
+        if not getattr(self, "_warned_arm", False):
+            self._warned_arm = True
+            self.log(f"RigidLimbGait: knee.extensor_moment_arm = {arm:.4g} m outside "
+                     f"[{ARM_RANGE[0]}, {ARM_RANGE[1]}] m; using the last valid value "
+                     f"{self._last_arm:.4g} m (reported once)", Fmi2Status.warning)
+        return self._last_arm
+
+    def _get_fmu_state(self):
+        state = super()._get_fmu_state()
+        state["_last_arm"] = self._last_arm     # not a variable: restored by setattr
+        return state
+
+    def _evaluate(self, t: float):
+        v = self._v
+        T = self._duration()
+        secondary = np.array([v[n] for n in SECONDARY_INPUTS])
+        out = limb.gait_outputs(self._cycle, self._segments, t + v["start_phase"] * T, secondary,
+                                self._moment_arm(), duration=T)
+        reaction = np.array([v[f"knee.reaction.force.{a}"] for a in "xyz"])
+        new = {"knee.flexion": out.knee_flexion, "quadriceps.force": out.quadriceps_force,
+               "gait.unbalanced_flexor_moment": out.unbalanced_flexor_moment,
+               "gait.extensor_moment": out.extensor_moment, "gait.phase": out.phase,
+               "gait.reaction_residual": float(np.linalg.norm(
+                   reaction + np.array([v[f"tibia.load.force.{a}"] for a in "xyz"])))}
+        for i, a in enumerate("xyz"):
+            new[f"femur.position.{a}"] = float(out.femur_position[i])
+            new[f"tibia.load.force.{a}"] = float(out.tibia_force[i])
+            new[f"tibia.load.moment.{a}"] = float(out.tibia_moment[i])
+            new[f"gait.grf.{a}"] = float(out.grf[i])
+        for i, a in enumerate("zxy"):
+            new[f"femur.rotation.{a}"] = float(out.femur_rotation[i])
+        if not all(math.isfinite(x) for x in new.values()):
+            raise ValueError(f"non-finite output at t = {t:.6f} s")
+        v.update(new)
+        v["gait.in_stance"] = bool(out.in_stance)
+
+    def do_step(self, current_time: float, step_size: float) -> bool:
+        t_end = current_time + step_size
+        try:
+            if self._cycle is None:
+                raise RuntimeError(getattr(self, "_init_error", None) or "do_step before initialization")
+            self._check_inputs()
+            self._evaluate(t_end)
+        except (ValueError, RuntimeError, FloatingPointError) as exc:
+            # outputs keep the last valid values; the master may retry
+            self.log(f"RigidLimbGait: step at t = {current_time:.6f} s discarded: {exc}",
+                     Fmi2Status.discard)
+            return False
+        return True

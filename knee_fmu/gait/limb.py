@@ -1,0 +1,241 @@
+"""Rigid right leg: segment poses, shank-foot inverse dynamics, quadriceps force.
+
+Pure functions, SI units, radians.  Ground frame (OpenSim): x forward, y up,
+z right; gravity along -y.  Segment frames: x anterior, y superior, z right.
+
+Chain: pelvis (ground, body-fixed Z-X-Y) -> hip joint centre -> femur
+(Z-X-Y hip angles; femur origin = hip centre) -> tibia (knee flexion about
+z, positive flexed, so R_FT = Rz(-flexion) Rx(adduction) Ry(internal_rotation);
+tibia origin = knee centre plus the knee's secondary translations, femur frame)
+-> foot (ankle dorsiflexion about the tibia z axis; foot origin = ankle centre).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .anthropometry import LegGeometry, LegSegments
+from .normative import GRAVITY, GaitCycle, evaluate
+
+GRAVITY_G = np.array([0.0, -GRAVITY, 0.0])  # m/s2, ground
+#: order of the knee's secondary coordinates used to place the shank
+SECONDARY = ("adduction", "internal_rotation", "anterior", "superior", "lateral")
+
+
+# ---------------------------------------------------------------- rotations
+
+def rot_x(a: float) -> np.ndarray:
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+
+
+def rot_y(a: float) -> np.ndarray:
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+
+
+def rot_z(a: float) -> np.ndarray:
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def zxy_matrix(z: float, x: float, y: float) -> np.ndarray:
+    """Rotation matrix of body-fixed Z-X-Y angles (rad): Rz(z) Rx(x) Ry(y)."""
+    return rot_z(z) @ rot_x(x) @ rot_y(y)
+
+
+def zxy_angles(R: np.ndarray) -> tuple:
+    """Body-fixed Z-X-Y angles (z, x, y) in rad of a rotation matrix; x in [-pi/2, pi/2]."""
+    x = np.arctan2(R[2, 1], np.hypot(R[2, 0], R[2, 2]))
+    z = np.arctan2(-R[0, 1], R[1, 1])
+    y = np.arctan2(-R[2, 0], R[2, 2])
+    return float(z), float(x), float(y)
+
+
+def knee_rotation(flexion: float, adduction: float, internal_rotation: float) -> np.ndarray:
+    """R_FT, tibia orientation in the femur frame (DESIGN.md Z-X-Y, flexion positive flexed)."""
+    return rot_z(-flexion) @ rot_x(adduction) @ rot_y(internal_rotation)
+
+
+def _vee(W: np.ndarray) -> np.ndarray:
+    return 0.5 * np.array([W[2, 1] - W[1, 2], W[0, 2] - W[2, 0], W[1, 0] - W[0, 1]])
+
+
+# ---------------------------------------------------------------- poses
+
+@dataclass(frozen=True)
+class LimbPose:
+    """Positions (m) and orientations of the segment frames in ground."""
+    p_pelvis: np.ndarray
+    R_pelvis: np.ndarray
+    p_hip: np.ndarray
+    R_femur: np.ndarray
+    p_knee: np.ndarray
+    R_tibia: np.ndarray
+    p_ankle: np.ndarray
+    R_foot: np.ndarray
+
+
+def segment_poses(geometry: LegGeometry, q: dict, secondary) -> LimbPose:
+    """Segment poses from the cycle's coordinates.
+
+    q: dict with the normative channel names (rad, m);
+    secondary: (5,) [adduction, internal_rotation (rad), anterior, superior,
+    lateral (m, femur frame)] of the tibia relative to the femur, from the knee.
+    """
+    add, irot, ant, sup, lat = (float(v) for v in secondary)
+    p_pelvis = np.array([q["pelvis_tx"], q["pelvis_ty"], q["pelvis_tz"]])
+    R_pelvis = zxy_matrix(q["pelvis_tilt"], q["pelvis_list"], q["pelvis_rot"])
+    p_hip = p_pelvis + R_pelvis @ geometry.hip_in_pelvis
+    R_femur = R_pelvis @ zxy_matrix(q["hip_flexion"], q["hip_adduction"], q["hip_rotation"])
+    p_knee = p_hip + R_femur @ (geometry.knee_in_femur + np.array([ant, sup, lat]))
+    R_tibia = R_femur @ knee_rotation(q["knee_flexion"], add, irot)
+    p_ankle = p_knee + R_tibia @ geometry.ankle_in_tibia
+    R_foot = R_tibia @ rot_z(q["ankle_flexion"])
+    return LimbPose(p_pelvis, R_pelvis, p_hip, R_femur, p_knee, R_tibia, p_ankle, R_foot)
+
+
+@dataclass(frozen=True)
+class SegmentMotion:
+    """COM acceleration a (m/s2), angular velocity w (rad/s) and acceleration
+    alpha (rad/s2) of one segment, all in ground, plus its COM position c (m)."""
+    c: np.ndarray
+    a: np.ndarray
+    w: np.ndarray
+    alpha: np.ndarray
+
+
+def _motion(p, R, com, h) -> SegmentMotion:
+    # p, R: sequences of 3 samples at t-h, t, t+h (segment origin, orientation)
+    c = [p[i] + R[i] @ com for i in range(3)]
+    a = (c[2] - 2.0 * c[1] + c[0]) / h ** 2
+    w_plus = _vee(R[2] @ R[1].T - np.eye(3)) / h     # at t + h/2
+    w_minus = _vee(R[1] @ R[0].T - np.eye(3)) / h    # at t - h/2
+    return SegmentMotion(c[1], a, 0.5 * (w_plus + w_minus), (w_plus - w_minus) / h)
+
+
+def shank_foot_motion(pose_at, segments: LegSegments, t: float, h: float = 1e-3):
+    """Central-difference motion of shank and foot; ``pose_at(t) -> LimbPose``.
+
+    Returns (pose at t, shank SegmentMotion, foot SegmentMotion).  h: s.
+    """
+    poses = [pose_at(t - h), pose_at(t), pose_at(t + h)]
+    shank = _motion([P.p_knee for P in poses], [P.R_tibia for P in poses], segments.shank.com, h)
+    foot = _motion([P.p_ankle for P in poses], [P.R_foot for P in poses], segments.foot.com, h)
+    return poses[1], shank, foot
+
+
+# ---------------------------------------------------------------- dynamics
+
+def tibia_external_load(segments: LegSegments, pose: LimbPose, shank: SegmentMotion,
+                        foot: SegmentMotion, grf=np.zeros(3), cop_ground=None,
+                        free_moment=np.zeros(3)):
+    """External load on the tibia at its origin, tibia frame: (force N, moment N.m).
+
+    Newton-Euler of shank + foot as one free body minus the knee:
+    F = sum_i m_i (g - a_i) + F_grf,
+    M_O = sum_i [ (c_i - O) x m_i (g - a_i) - (I_i alpha_i + w_i x I_i w_i) ]
+          + (cop - O) x F_grf + M_free,
+    O = tibia origin.  This is what the knee structures must balance.
+    grf, free_moment: (3,) ground; cop_ground: (3,) m ground (needed if grf != 0).
+    """
+    O = pose.p_knee
+    F = np.zeros(3)
+    M = np.zeros(3)
+    for seg, mot, R in ((segments.shank, shank, pose.R_tibia), (segments.foot, foot, pose.R_foot)):
+        f = seg.mass * (GRAVITY_G - mot.a)
+        I_G = R @ seg.inertia @ R.T
+        F += f
+        M += np.cross(mot.c - O, f) - (I_G @ mot.alpha + np.cross(mot.w, I_G @ mot.w))
+    grf = np.asarray(grf, float)
+    if np.any(grf != 0.0):
+        F += grf
+        M += np.cross(np.asarray(cop_ground, float) - O, grf)
+    M += np.asarray(free_moment, float)
+    RT = pose.R_tibia.T
+    return RT @ F, RT @ M
+
+
+def flexion_axis(pose: LimbPose) -> np.ndarray:
+    """Unit flexion axis (the femur's z axis) in the tibia frame; extension is positive about it."""
+    return pose.R_tibia.T @ pose.R_femur[:, 2]
+
+
+def extensor_moment(moment_tibia, axis_tibia) -> float:
+    """Knee extensor moment (N.m) the motion requires: the knee must apply -M_ext, take its
+    component about the flexion axis (positive = extension, since flexion is about -z)."""
+    return -float(np.dot(moment_tibia, axis_tibia))
+
+
+def quadriceps_force(extensor_moment_required: float, moment_arm: float):
+    """(quadriceps force N >= 0, unbalanced flexor moment N.m >= 0).
+
+    Q = max(0, E) / r: the model has no flexor muscles, so a required flexor
+    moment (E < 0) is left unbalanced and reported.  moment_arm r: m, > 0.
+    Raises ValueError if r is not a finite positive number.
+    """
+    r = float(moment_arm)
+    if not np.isfinite(r) or r <= 0.0:
+        raise ValueError(f"knee.extensor_moment_arm must be finite and > 0 m, got {moment_arm!r}")
+    E = float(extensor_moment_required)
+    if not np.isfinite(E):
+        raise ValueError(f"extensor moment must be finite, got {E!r}")
+    return max(E, 0.0) / r, max(-E, 0.0)
+
+
+# ---------------------------------------------------------------- one instant
+
+@dataclass(frozen=True)
+class GaitOutputs:
+    """What the knee needs at one instant (see DESIGN.md FMU inputs).
+
+    femur_position (3,) m ground; femur_rotation (3,) rad Z-X-Y (z, x, y);
+    knee_flexion rad; tibia_force (3,) N and tibia_moment (3,) N.m on the
+    tibia at its origin, tibia frame; extensor_moment N.m; quadriceps_force N;
+    unbalanced_flexor_moment N.m; phase 1; grf (3,) N ground; pose LimbPose.
+    """
+    femur_position: np.ndarray
+    femur_rotation: tuple
+    knee_flexion: float
+    tibia_force: np.ndarray
+    tibia_moment: np.ndarray
+    extensor_moment: float
+    quadriceps_force: float
+    unbalanced_flexor_moment: float
+    phase: float
+    in_stance: bool
+    grf: np.ndarray
+    pose: LimbPose
+
+
+def gait_outputs(cycle: GaitCycle, segments: LegSegments, t: float,
+                 secondary=np.zeros(5), extensor_moment_arm: float = 0.045,
+                 duration: float | None = None, h: float = 1e-3) -> GaitOutputs:
+    """Evaluate the rigid limb at time t (s, 0 = right heel strike).
+
+    secondary: (5,) tibia coordinates from the knee (held over the difference
+    stencil), used to place the shank and foot masses; the centre of pressure
+    stays where the nominal limb puts it on the ground; extensor_moment_arm: m;
+    duration: cycle duration s (None = cycle's).
+    """
+    geo = segments.geometry
+
+    def pose_at(tt):
+        smp = evaluate(cycle, tt, segments.body_mass, segments.height, duration, False)
+        return segment_poses(geo, smp.q, secondary)
+
+    sample = evaluate(cycle, t, segments.body_mass, segments.height, duration, False)
+    pose, shank, foot = shank_foot_motion(pose_at, segments, t, h)
+    # the centre of pressure is a point on the ground: place it with the nominal limb
+    # (no knee secondary motion), so a yielding knee does not drag the ground reaction along
+    nominal = pose if not np.any(secondary) else segment_poses(geo, sample.q, np.zeros(5))
+    cop_g = nominal.p_ankle + nominal.R_foot @ sample.cop_foot
+    F_T, M_T = tibia_external_load(segments, pose, shank, foot, sample.grf, cop_g,
+                                   sample.free_moment)
+    E = extensor_moment(M_T, flexion_axis(pose))
+    Q, unbalanced = quadriceps_force(E, extensor_moment_arm)
+    return GaitOutputs(pose.p_hip, zxy_angles(pose.R_femur), sample.q["knee_flexion"],
+                       F_T, M_T, E, Q, unbalanced, sample.phase, sample.in_stance,
+                       sample.grf, pose)
