@@ -256,7 +256,8 @@ def solve_equilibrium(model, flexion, quadriceps_force=None, load=None, warm_sta
     """Solve the free coordinates at a prescribed flexion (rad).
 
     Args:
-        quadriceps_force: vastii force (N, >= 0); default the model's tone.
+        quadriceps_force: vastii force (N, >= 0); default the model's tone. Values below the
+            model's tone (``quadriceps.tone``) are raised to it; the result records the force used.
         load: TibiaLoad on the tibia origin, tibia frame; default none.
         warm_start: previous EquilibriumResult or coordinates (7,); default an unloaded guess.
         tolerance, moment_tolerance: residual limits (N; N.m).
@@ -268,6 +269,9 @@ def solve_equilibrium(model, flexion, quadriceps_force=None, load=None, warm_sta
     load = NO_LOAD if load is None else load
     flexion = float(flexion)
     validate_inputs(model, flexion, quadriceps_force, load)
+    # the vastii never fall below the model's tone: with a slack patellar tendon and no
+    # vastii force the patella's position on its path would be undetermined
+    quadriceps_force = max(quadriceps_force, model.quadriceps_tone)
     if warm_start is None:
         # cold start: unloaded, walk from full extension to the flexion in <= 5 deg steps
         q0 = _initial_guess(model, 0.0)

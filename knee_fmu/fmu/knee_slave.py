@@ -1,0 +1,471 @@
+"""KneeModel FMU slave: a thin pythonfmu adapter over the knee_fmu Python API.
+
+No physics here. Each ``do_step`` validates the inputs, calls
+``solve_equilibrium`` at the end of the communication step, warm-started from
+the previous step's coordinates, and copies ``fmu_outputs(...)`` into the
+output variables. Names, units and causalities are the contract of
+DESIGN.md ("FMU interface"); ``build_fmu.py`` writes the units, min/max,
+initial unknowns and default experiment into the modelDescription from
+``KneeModel.variable_metadata()``.
+
+Inside an FMU this module is part of the copy of the package bundled in
+``resources/`` under a name unique to the FMU (pythonfmu FMUs in one process
+share ``sys.modules``); ``build_fmu.py`` adds the one-line entry script
+``resources/knee_slave.py`` that pythonfmu loads. Imports are relative, so the
+renamed copy works unchanged.
+
+Status conventions (pythonfmu 0.7.0): ``do_step`` returning False gives
+``fmi2Discard``; every Python exception becomes ``fmi2Fatal`` and releases the
+Python object, so nothing here raises into the FMU wrapper. Problems are logged
+(one message naming the variable and value) and the step is discarded; the
+outputs keep the last valid state.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import traceback
+from importlib import import_module
+from pathlib import Path
+
+import numpy as np
+from pythonfmu import Boolean, DefaultExperiment, Fmi2Causality, Fmi2Initial, Fmi2Slave, Fmi2Variability, Integer, Real, String
+from pythonfmu.enums import Fmi2Status
+
+knee = import_module("..", __package__)  # the knee_fmu package (or its renamed copy in an FMU)
+
+BUNDLE_FILE = "fmu_bundle.json"  # written by build_fmu.py into resources/
+#: model options build_fmu.py passes to pythonfmu
+BUILD_OPTIONS = {"canGetAndSetFMUstate": True, "canSerializeFMUstate": True}
+
+LIGAMENT_NAMES = (
+    "aACL", "pACL", "aPCL", "pPCL", "aMCL", "iMCL", "pCM", "aCM", "pMCL",
+    "LCL", "PFL", "CAPa", "CAPl", "CAPo", "CAPm", "PTm", "PTc", "PTl",
+)
+SIDES = ("medial", "lateral")
+
+# inputs: (name, unit, description); order = value-reference order
+INPUTS = (
+    [(f"femur.position.{a}", "m", f"femur origin in the host's ground frame, {a}") for a in "xyz"]
+    + [(f"femur.rotation.{a}", "rad",
+        f"femur orientation in ground, body-fixed Z-X-Y (OpenSim hip convention), angle about {a}")
+       for a in "zxy"]
+    + [("knee.flexion", "rad", "prescribed tibiofemoral flexion (positive = knee flexed)"),
+       ("quadriceps.force", "N", "total vastii force, >= 0")]
+    + [(f"tibia.load.force.{a}", "N", f"external force on the tibia at its origin, tibia frame, {a}")
+       for a in "xyz"]
+    + [(f"tibia.load.moment.{a}", "N.m", f"external moment on the tibia, tibia frame, {a}") for a in "xyz"]
+)
+FEMUR_POSITION = ("femur.position.x", "femur.position.y", "femur.position.z")
+FEMUR_ROTATION = ("femur.rotation.z", "femur.rotation.x", "femur.rotation.y")
+LOAD_FORCE = ("tibia.load.force.x", "tibia.load.force.y", "tibia.load.force.z")
+LOAD_MOMENT = ("tibia.load.moment.x", "tibia.load.moment.y", "tibia.load.moment.z")
+
+
+def _output_table():
+    """Real outputs: (name, unit, description, min, max); order = value-reference order."""
+    rows = [
+        ("tibia.adduction", "rad", "secondary rotation: adduction (varus) of the tibia", None, None),
+        ("tibia.internal_rotation", "rad", "secondary rotation: internal rotation of the tibia", None, None),
+        ("tibia.anterior", "m", "secondary translation of the tibia origin, femur frame x (anterior)", None, None),
+        ("tibia.superior", "m", "secondary translation of the tibia origin, femur frame y (superior)", None, None),
+        ("tibia.lateral", "m", "secondary translation of the tibia origin, femur frame z (lateral)", None, None),
+    ]
+    rows += [(f"tibia.position.{a}", "m", f"tibia origin in the host's ground frame, {a}", None, None)
+             for a in "xyz"]
+    rows += [(f"tibia.rotation.{a}", "rad", f"tibia orientation in ground, body-fixed Z-X-Y, angle about {a}",
+              None, None) for a in "zxy"]
+    rows += [("patella.position", "m", "patellofemoral coordinate: distal pole superior position along femur y",
+              None, None),
+             ("patellar_tendon.force", "N", "patellar tendon force, sum of the three bundles", 0.0, None)]
+    for name in LIGAMENT_NAMES:
+        rows.append((f"ligament.{name}.force", "N", f"tension in ligament bundle {name}", 0.0, None))
+        rows.append((f"ligament.{name}.strain", "", f"strain of ligament bundle {name} (length/slack - 1)",
+                     -1.0, None))
+    for side in SIDES:
+        rows.append((f"contact.{side}.force", "N", f"{side} compartment normal contact force", 0.0, None))
+    for side in SIDES:
+        rows.append((f"contact.{side}.force_bw", "", f"{side} compartment contact force in body weights",
+                     0.0, None))
+    for side in SIDES:
+        rows += [(f"contact.{side}.cop.{a}", "m", f"{side} centre of pressure, tibia frame, {a}", None, None)
+                 for a in "xyz"]
+        rows.append((f"contact.{side}.area", "m2", f"{side} loaded contact area", 0.0, None))
+    rows += [
+        ("knee.flexion_moment", "N.m",
+         "moment about the flexion axis that the knee structures and quadriceps apply to the tibia "
+         "(what the host must supply to hold the prescribed flexion)", None, None),
+        ("knee.extensor_moment_arm", "m", "patellar-tendon moment arm about the flexion axis", None, None),
+    ]
+    rows += [(f"knee.reaction.force.{a}", "N", f"total load of the knee structures on the tibia, tibia frame, {a}",
+              None, None) for a in "xyz"]
+    rows += [(f"knee.reaction.moment.{a}", "N.m",
+              f"total moment of the knee structures on the tibia, tibia frame, {a}", None, None) for a in "xyz"]
+    return rows
+
+
+REAL_OUTPUTS = tuple(_output_table())
+CONVERGED = "solver.converged"
+ITERATIONS = "solver.iterations"
+RESIDUAL = "solver.residual"
+OUTPUT_NAMES = tuple(r[0] for r in REAL_OUTPUTS) + (CONVERGED, ITERATIONS, RESIDUAL)
+
+_base_model_cache: dict = {}
+
+
+def _load_base_model(path: Path):
+    """Load (and cache per process) the unmodified model of one data file.
+
+    The model is immutable, so instances may share it; the key includes the
+    file's size and mtime so an edited file is reloaded.
+    """
+    st = path.stat()
+    key = (str(path.resolve()), st.st_size, st.st_mtime_ns)
+    model = _base_model_cache.get(key)
+    if model is None:
+        model = knee.load_model(path)
+        if len(_base_model_cache) > 8:
+            _base_model_cache.clear()
+        _base_model_cache[key] = model
+    return model
+
+
+def defaults_from_model(model) -> dict:
+    """JSON-safe start values of the parameters, taken from a loaded model."""
+    names = list(model.ligament_names)
+    return {
+        "body_mass": float(model.body_mass),
+        "cartilage_stiffness": float(model.cartilage_stiffness),
+        "stiffness": {n: float(v) for n, v in zip(names, model.ligament_stiffness)},
+        "slack_length": {n: float(v) for n, v in zip(names, model.ligament_slack_length)},
+        "flexion_range": [float(model.flexion_range[0]), float(model.flexion_range[1])],
+        "quadriceps_force": float(getattr(model, "quadriceps_tone", getattr(knee, "DEFAULT_QUADRICEPS_TONE", 0.0))),
+        "solver_tolerance": 1e-3,
+    }
+
+
+def _read_bundle(resources) -> dict | None:
+    """The build-time description of the bundle (resources/fmu_bundle.json), if any."""
+    if resources:
+        f = Path(resources) / BUNDLE_FILE
+        if f.is_file():
+            with open(f, encoding="utf-8") as fh:
+                return json.load(fh)
+    return None
+
+
+class KneeModel(Fmi2Slave):
+    """Discrete-element right knee (6-dof tibiofemoral, 1-dof patellofemoral), quasi-static."""
+
+    author = "knee_fmu contributors"
+    description = ("Discrete-element right knee model (18 ligament bundles, elastic-foundation contact); "
+                   "each doStep solves the quasi-static equilibrium at the end of the step")
+    license = "Apache-2.0"
+    version = str(getattr(knee, "__version__", "0"))
+    default_experiment = DefaultExperiment(start_time=0.0, stop_time=1.0, step_size=1e-3)
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self._bundle = _read_bundle(self.resources)
+        if self._bundle is not None:
+            defaults = self._bundle["defaults"]
+        else:  # used from the source tree: start values from the installed default model
+            defaults = defaults_from_model(_load_base_model(Path(knee.default_model_path())))
+        self._defaults = defaults
+
+        # parameters, inputs, outputs: plain dicts, so a state snapshot is a copy
+        self._params = {"body_mass": defaults["body_mass"],
+                        "cartilage_stiffness": defaults["cartilage_stiffness"],
+                        "solver.tolerance": defaults["solver_tolerance"]}
+        for n in LIGAMENT_NAMES:
+            self._params[f"ligament.{n}.stiffness"] = defaults["stiffness"][n]
+            self._params[f"ligament.{n}.slack_length"] = defaults["slack_length"][n]
+        self._model_file = ""
+        self._explicit = set()  # parameters the host has set; only these override the model file
+        self._inputs = {name: 0.0 for name, _, _ in INPUTS}
+        self._inputs["quadriceps.force"] = defaults["quadriceps_force"]
+        self._outputs = {r[0]: 0.0 for r in REAL_OUTPUTS}
+        self._outputs.update({CONVERGED: False, ITERATIONS: 0, RESIDUAL: 0.0})
+        self._q = None          # (7,) coordinates of the last valid solve: the warm start
+        self._initialized = False
+        self._init_error = None  # message when the model could not be loaded
+        self._model = None
+        self._model_key = None
+
+        self._register_all()
+
+    # ------------------------------------------------------------------ variables
+    def _register_all(self):
+        """Register every variable of the contract; value reference = order here."""
+        fixed, exact = Fmi2Variability.fixed, Fmi2Initial.exact
+        par = Fmi2Causality.parameter
+
+        def real_param(name, description):
+            self.register_variable(Real(
+                name, causality=par, variability=fixed, initial=exact, description=description,
+                getter=lambda: self._params[name], setter=lambda v: self._set_param(name, v)), nested=False)
+
+        real_param("body_mass", "subject mass; scales the *_bw outputs")
+        real_param("cartilage_stiffness", "elastic-foundation stiffness of the cartilage layer")
+        self.register_variable(String(
+            "model_file", causality=par, variability=fixed, initial=exact,
+            description="path to a model data file (TOML); empty = bundled default",
+            getter=lambda: self._model_file, setter=self._set_model_file), nested=False)
+        for n in LIGAMENT_NAMES:
+            real_param(f"ligament.{n}.stiffness", f"stiffness of bundle {n}, N per unit strain")
+            real_param(f"ligament.{n}.slack_length", f"slack length of bundle {n}")
+        real_param("solver.tolerance", "equilibrium residual tolerance (force)")
+
+        for name, _, description in INPUTS:
+            self.register_variable(Real(
+                name, causality=Fmi2Causality.input, variability=Fmi2Variability.continuous,
+                description=description, getter=lambda name=name: self._inputs[name],
+                setter=lambda v, name=name: self._set_input(name, v)), nested=False)
+
+        out, calc = Fmi2Causality.output, Fmi2Initial.calculated
+        for name, _, description, _, _ in REAL_OUTPUTS:
+            self.register_variable(Real(
+                name, causality=out, variability=Fmi2Variability.continuous, initial=calc,
+                description=description, getter=lambda name=name: self._outputs[name],
+                setter=lambda v, name=name: self._refuse_set(name)), nested=False)
+        self.register_variable(Boolean(
+            CONVERGED, causality=out, variability=Fmi2Variability.discrete, initial=calc,
+            description="the last solve converged",
+            getter=lambda: self._outputs[CONVERGED], setter=lambda v: self._refuse_set(CONVERGED)), nested=False)
+        self.register_variable(Integer(
+            ITERATIONS, causality=out, variability=Fmi2Variability.discrete, initial=calc,
+            description="iterations of the last solve",
+            getter=lambda: self._outputs[ITERATIONS], setter=lambda v: self._refuse_set(ITERATIONS)), nested=False)
+        self.register_variable(Real(
+            RESIDUAL, causality=out, variability=Fmi2Variability.continuous, initial=calc,
+            description="equilibrium residual of the last solve (as reported by the solver)",
+            getter=lambda: self._outputs[RESIDUAL], setter=lambda v: self._refuse_set(RESIDUAL)), nested=False)
+
+    @classmethod
+    def variable_metadata(cls) -> dict:
+        """Per variable name: unit ('' = dimensionless) and min/max, for build_fmu.py.
+
+        ``knee.flexion`` gets its min/max from the bundled model (build_fmu.py
+        fills them from fmu_bundle.json).
+        """
+        meta = {"body_mass": {"unit": "kg", "min": 0.0},
+                "cartilage_stiffness": {"unit": "N/m3", "min": 0.0},
+                "solver.tolerance": {"unit": "N", "min": 0.0}}
+        for n in LIGAMENT_NAMES:
+            meta[f"ligament.{n}.stiffness"] = {"unit": "N", "min": 0.0}
+            meta[f"ligament.{n}.slack_length"] = {"unit": "m", "min": 0.0}
+        for name, unit, _ in INPUTS:
+            meta[name] = {"unit": unit}
+        meta["quadriceps.force"]["min"] = 0.0
+        for name, unit, _, lo, hi in REAL_OUTPUTS:
+            meta[name] = {"unit": unit}
+            if lo is not None:
+                meta[name]["min"] = lo
+            if hi is not None:
+                meta[name]["max"] = hi
+        meta[RESIDUAL] = {"unit": "N", "min": 0.0}
+        meta[ITERATIONS] = {"min": 0}
+        return meta
+
+    # ------------------------------------------------------------------ setters
+    def _set_param(self, name, value):
+        if self._initialized:
+            self.log(f"{name} is a fixed parameter and cannot change after initialization; "
+                     f"value {value!r} ignored", Fmi2Status.error)
+            return
+        self._params[name] = float(value)
+        self._explicit.add(name)
+
+    def _set_model_file(self, value):
+        if self._initialized:
+            self.log(f"model_file is a fixed parameter and cannot change after initialization; "
+                     f"value {value!r} ignored", Fmi2Status.error)
+            return
+        self._model_file = str(value)
+
+    def _set_input(self, name, value):
+        self._inputs[name] = float(value)
+
+    def _refuse_set(self, name):
+        self.log(f"{name} is an output and cannot be set; value ignored", Fmi2Status.warning)
+
+    # ------------------------------------------------------------------ model
+    def _model_path(self) -> Path:
+        if self._model_file:
+            return Path(self._model_file).expanduser()
+        if self._bundle is not None:
+            return Path(self.resources) / self._bundle["default_model"]
+        return Path(knee.default_model_path())
+
+    def _build_model(self):
+        """Load the model file and apply the explicitly set parameters.
+
+        Returns an error message (str) or None; sets self._model.
+        """
+        path = self._model_path()
+        if not path.is_file():
+            return f"model_file = {self._model_file!r}: file {str(path)!r} does not exist"
+        try:
+            base = _load_base_model(path)
+        except (ValueError, OSError) as exc:  # ModelValidationError is a ValueError
+            problems = getattr(exc, "problems", None)
+            detail = "; ".join(problems) if problems else str(exc)
+            return f"model_file = {self._model_file!r}: {str(path)!r} does not validate: {detail}"
+        missing = [n for n in LIGAMENT_NAMES if n not in base.ligament_names]
+        if missing:
+            return f"model_file = {self._model_file!r}: bundles {missing} missing from {str(path)!r}"
+        return self._apply_overrides(base, self._explicit)
+
+    def _apply_overrides(self, base, names):
+        p = self._params
+        stiffness = {n: p[f"ligament.{n}.stiffness"] for n in LIGAMENT_NAMES if f"ligament.{n}.stiffness" in names}
+        slack = {n: p[f"ligament.{n}.slack_length"] for n in LIGAMENT_NAMES
+                 if f"ligament.{n}.slack_length" in names}
+        try:
+            model = base.with_overrides(
+                body_mass=p["body_mass"] if "body_mass" in names else None,
+                cartilage_stiffness=p["cartilage_stiffness"] if "cartilage_stiffness" in names else None,
+                stiffness=stiffness or None, slack_length=slack or None)
+        except ValueError as exc:
+            problems = getattr(exc, "problems", None)
+            return "parameters do not validate: " + ("; ".join(problems) if problems else str(exc))
+        tol = p["solver.tolerance"]
+        if not (math.isfinite(tol) and tol > 0):
+            return f"solver.tolerance = {tol!r} N must be finite and > 0"
+        self._model = model
+        self._model_key = self._current_key()
+        return None
+
+    def _rebuild_model(self):
+        path = self._model_path()
+        if not path.is_file():
+            return f"model_file = {self._model_file!r}: file {str(path)!r} does not exist"
+        try:
+            base = _load_base_model(path)
+        except (ValueError, OSError) as exc:
+            return f"model_file = {self._model_file!r}: {str(path)!r} does not validate: {exc}"
+        return self._apply_overrides(base, set(self._params))
+
+    def _current_key(self):
+        return (self._model_file, tuple(sorted(self._params.items())))
+
+    def _effective_parameters(self):
+        """Copy the model's values back so getReal shows the parameters in use."""
+        m = self._model
+        self._params["body_mass"] = float(m.body_mass)
+        self._params["cartilage_stiffness"] = float(m.cartilage_stiffness)
+        for i, n in enumerate(m.ligament_names):
+            if n in LIGAMENT_NAMES:
+                self._params[f"ligament.{n}.stiffness"] = float(m.ligament_stiffness[i])
+                self._params[f"ligament.{n}.slack_length"] = float(m.ligament_slack_length[i])
+        self._model_key = self._current_key()
+
+    # ------------------------------------------------------------------ FMI calls
+    def exit_initialization_mode(self):
+        error = self._build_model()
+        if error is not None:
+            self._init_error = error
+            self._model = None
+            self.log(error + "; the instance cannot step (every doStep returns fmi2Discard)", Fmi2Status.error)
+            self._initialized = True
+            return
+        self._effective_parameters()
+        self._initialized = True
+        # outputs at the start time: equilibrium at the initial inputs
+        problem = self._check_inputs()
+        if problem is None:
+            problem = self._solve(None)
+        if problem is not None:
+            self.log(f"initial equilibrium not computed: {problem}", Fmi2Status.warning)
+
+    def do_step(self, current_time, step_size):
+        t_end = current_time + step_size
+        try:
+            if not self._initialized or self._init_error is not None:
+                reason = self._init_error or "exitInitializationMode was not called"
+                self.log(f"t = {t_end:.9g} s: step rejected: {reason}", Fmi2Status.error)
+                return False
+            if self._model is None or self._model_key != self._current_key():
+                # parameters or model_file restored by setFMUstate: rebuild with all of them
+                error = self._rebuild_model()
+                if error is not None:
+                    self.log(f"t = {t_end:.9g} s: step rejected: {error}", Fmi2Status.error)
+                    return False
+            problem = self._check_inputs()
+            if problem is None:
+                problem = self._solve(self._q)
+            if problem is not None:
+                self.log(f"t = {t_end:.9g} s: step discarded: {problem}", Fmi2Status.discard)
+                return False
+            return True
+        except Exception as exc:  # a bug: never let it reach the wrapper (fmi2Fatal, freed instance)
+            tb = traceback.format_exc(limit=-3)
+            self.log(f"t = {t_end:.9g} s: internal error {exc!r}; step discarded\n{tb}", Fmi2Status.error)
+            return False
+
+    def _check_inputs(self):
+        """Problem message for the first bad input, or None."""
+        bad = [f"{n} = {v!r}" for n, v in self._inputs.items() if not math.isfinite(v)]
+        if bad:
+            return "non-finite input " + ", ".join(bad)
+        quad = self._inputs["quadriceps.force"]
+        if quad < 0.0:
+            return f"quadriceps.force = {quad!r} N is negative (must be >= 0)"
+        flexion = self._inputs["knee.flexion"]
+        lo, hi = self._model.flexion_range
+        if not (lo <= flexion <= hi):
+            return (f"knee.flexion = {flexion!r} rad is outside the model's range "
+                    f"[{lo:.6g}, {hi:.6g}] rad")
+        return None
+
+    def _solve(self, warm_start):
+        """Solve, and on success copy the outputs; returns a problem message or None."""
+        i = self._inputs
+        load = knee.TibiaLoad(force=tuple(i[n] for n in LOAD_FORCE), moment=tuple(i[n] for n in LOAD_MOMENT))
+        try:
+            res = knee.solve_equilibrium(
+                self._model, i["knee.flexion"], quadriceps_force=i["quadriceps.force"], load=load,
+                warm_start=warm_start, tolerance=self._params["solver.tolerance"])
+        except knee.EquilibriumError as exc:
+            residual = np.asarray(getattr(exc, "residual", np.nan), dtype=float)
+            largest = float(np.max(np.abs(residual))) if residual.size else float("nan")
+            return (f"equilibrium did not converge at knee.flexion = {i['knee.flexion']!r} rad, "
+                    f"quadriceps.force = {i['quadriceps.force']!r} N: largest residual {largest:.3g} "
+                    f"(solver.tolerance = {self._params['solver.tolerance']:.3g} N): {exc}")
+        except ValueError as exc:
+            return f"input rejected by the solver: {exc}"
+        values = knee.fmu_outputs(self._model, res, tuple(i[n] for n in FEMUR_POSITION),
+                                  tuple(i[n] for n in FEMUR_ROTATION))
+        out = self._outputs
+        for name in out:
+            out[name] = values[name]
+        out[CONVERGED] = bool(values[CONVERGED])
+        out[ITERATIONS] = int(values[ITERATIONS])
+        self._q = [float(x) for x in np.asarray(res.q, dtype=float)]
+        return None
+
+    # ------------------------------------------------------------------ FMU state
+    def _get_fmu_state(self):
+        """Everything the next step depends on, as a JSON-safe snapshot."""
+        return {
+            "params": dict(self._params),
+            "model_file": self._model_file,
+            "explicit": sorted(self._explicit),
+            "inputs": dict(self._inputs),
+            "outputs": dict(self._outputs),
+            "q": None if self._q is None else list(self._q),
+            "initialized": self._initialized,
+            "init_error": self._init_error,
+        }
+
+    def _set_fmu_state(self, state):
+        self._params = dict(state["params"])
+        self._model_file = state["model_file"]
+        self._explicit = set(state["explicit"])
+        self._inputs = dict(state["inputs"])
+        self._outputs = dict(state["outputs"])
+        self._q = None if state["q"] is None else [float(x) for x in state["q"]]
+        self._initialized = state["initialized"]
+        self._init_error = state["init_error"]
+        # the model follows (model_file, parameters): rebuilt lazily in do_step when they differ
