@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import contact, extensor, ligaments
+from . import contact, extensor, fast_residual, ligaments
 from .kinematics import COORDINATES, FREE, N_COORD, kinematics, tibia_points, tibia_wrench
 
 COMPLEX_STEP = 1e-20
@@ -84,22 +84,29 @@ def generalized_residual(model, q, quadriceps_force, load=NO_LOAD):
     return Q + _load_forces(kin, load)
 
 
-def residual_and_jacobian(model, q, quadriceps_force, load=NO_LOAD):
-    """Residual (6,) over the free coordinates and its exact Jacobian (6,6).
+def reference_residual_and_jacobian(model, q, quadriceps_force, load=NO_LOAD):
+    """Residual (6,) and exact Jacobian (6,6) from the numpy element functions (reference path).
 
     Complex step: row j of the batch is q + i*h*e_j, so Im(Q_j)/h = dQ/dq_j.
     """
     qb = np.tile(np.asarray(q, complex), (len(FREE), 1))
     qb[np.arange(len(FREE)), FREE] += 1j * COMPLEX_STEP
     Q = generalized_residual(model, qb, quadriceps_force, load)
-    residual = Q[0, FREE].real
-    jac = (Q[:, FREE].imag / COMPLEX_STEP).T
-    return residual, jac
+    return Q[0, FREE].real, (Q[:, FREE].imag / COMPLEX_STEP).T
+
+
+def residual_and_jacobian(model, q, quadriceps_force, load=NO_LOAD):
+    """Residual (6,) over the free coordinates (N, N.m) and its exact Jacobian (6,6).
+
+    The compiled kernel in :mod:`knee_fmu.fast_residual`; it agrees with
+    :func:`reference_residual_and_jacobian` to round-off.
+    """
+    return fast_residual.residual_and_jacobian(model, q, quadriceps_force, load.force, load.moment)
 
 
 def residual(model, q, quadriceps_force, load=NO_LOAD):
     """Residual (6,) over the free coordinates, N and N.m (real)."""
-    return generalized_residual(model, np.asarray(q, float)[None, :], quadriceps_force, load)[0, FREE]
+    return fast_residual.residual_and_jacobian(model, q, quadriceps_force, load.force, load.moment, jacobian=False)[0]
 
 
 def check_jacobian(model, q, quadriceps_force, load=NO_LOAD, step=1e-7):

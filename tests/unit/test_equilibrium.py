@@ -48,3 +48,35 @@ def test_non_convergence_raises_with_residual(model):
 def test_bad_inputs_name_the_field(model, kwargs, field):
     with pytest.raises(ValueError, match=field.replace(".", r"\.")):
         solve_equilibrium(model, **kwargs)
+
+
+@pytest.mark.parametrize("offset, load", [
+    (np.zeros(7), TibiaLoad()),
+    (np.array([0, 0.01, 0.02, 0.001, -0.0005, 0.0003, 0.001]), TibiaLoad((100.0, 20.0, -5.0), (1.0, 5.0, -2.0))),
+    (np.array([0, -0.02, -0.05, -0.002, 0.0002, 0.001, -0.002]), TibiaLoad((-100.0, 0.0, 0.0), (-10.0, 0.0, 0.0))),
+])
+def test_compiled_kernel_matches_the_element_functions(model, unloaded_30, offset, load):
+    from knee_fmu.equilibrium import reference_residual_and_jacobian, residual_and_jacobian
+
+    q = unloaded_30.q + offset
+    r_ref, j_ref = reference_residual_and_jacobian(model, q, 300.0, load)
+    r_fast, j_fast = residual_and_jacobian(model, q, 300.0, load)
+    np.testing.assert_allclose(r_fast, r_ref, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(j_fast, j_ref, rtol=1e-9, atol=1e-6)
+
+
+def test_compiled_kernel_matches_with_mcl_wrapping(model):
+    """Near extension the superficial MCL bundles wrap the epicondyle sphere."""
+    from knee_fmu.equilibrium import reference_residual_and_jacobian, residual_and_jacobian
+    from knee_fmu.kinematics import kinematics
+    from knee_fmu.ligaments import bundle_paths
+
+    q = np.array([np.radians(5.0), 0.0, 0.01, 0.0, 0.0002, 0.0, -0.38])
+    a, b, length, _, _ = bundle_paths(model, kinematics(model, q))
+    straight = np.linalg.norm(b - a, axis=-1)[0]
+    wraps = np.nonzero(length[0] > straight + 1e-9)[0]
+    assert len(wraps) > 0, "test pose should make at least one bundle wrap"
+    r_ref, j_ref = reference_residual_and_jacobian(model, q, 50.0)
+    r_fast, j_fast = residual_and_jacobian(model, q, 50.0)
+    np.testing.assert_allclose(r_fast, r_ref, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(j_fast, j_ref, rtol=1e-9, atol=1e-6)
