@@ -6,6 +6,7 @@ from .equilibrium import (
                           Status,
                           TibiaLoad,
                           check_jacobian,
+                          extrapolated_start,
                           residual_and_jacobian,
                           solve_equilibrium,
 )
@@ -19,6 +20,6 @@ __version__ = "0.1.0"
 
 __all__ = [
     "COORDINATES", "EquilibriumError", "EquilibriumResult", "KneeModel", "LIGAMENT_NAMES",
-    "ModelValidationError", "Status", "TibiaLoad", "check_jacobian", "default_model_path", "load_model",
+    "ModelValidationError", "Status", "TibiaLoad", "extrapolated_start", "check_jacobian", "default_model_path", "load_model",
     "residual_and_jacobian", "solve_equilibrium", "fmu_outputs", "DEFAULT_QUADRICEPS_TONE",
 ]

@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import contact, extensor, fast_residual, ligaments
-from .kinematics import COORDINATES, FREE, N_COORD, kinematics, tibia_points, tibia_wrench
+from .kinematics import COORDINATES, FREE, N_COORD, kinematics, rotation_zxy
 
 COMPLEX_STEP = 1e-20
 ROTATIONAL = np.array([True, True, False, False, False, False])   # over FREE: adduction, internal_rotation
@@ -149,6 +149,20 @@ class EquilibriumResult:
     def ligament(self, name):
         i = self.ligament_names.index(name)
         return {"length": self.ligament_length[i], "strain": self.ligament_strain[i], "force": self.ligament_force[i]}
+
+
+def extrapolated_start(q_last, q_before=None, ratio=1.0):
+    """Warm start for the next solve of a sequence: q_last + ratio (q_last - q_before).
+
+    ratio = next step / last step (in time or flexion); with no q_before, q_last itself.
+    """
+    if q_last is None:
+        return None
+    q_last = np.asarray(q_last.q if isinstance(q_last, EquilibriumResult) else q_last, float)
+    if q_before is None:
+        return q_last.copy()
+    q_before = np.asarray(q_before.q if isinstance(q_before, EquilibriumResult) else q_before, float)
+    return q_last + ratio * (q_last - q_before)
 
 
 def _initial_guess(model, flexion):
@@ -323,26 +337,30 @@ def solve_equilibrium(model, flexion, quadriceps_force=None, load=None, warm_sta
 
 
 def _result(model, q, quadriceps_force, load, iterations, r):
-    kin = kinematics(model, q[None, :])
-    lig = ligaments.ligament_forces(model, kin)
-    Qc, faces, depth, f, c_T = contact.contact_forces(model, kin)
+    lig, con, misc = fast_residual.element_results(model, q, quadriceps_force)
+    R = rotation_zxy(-q[0], q[1], q[2])
+    force_F, moment_F = misc[0:3], misc[3:6]        # knee structures on the tibia, femur frame
     pt = extensor.patellar_tendon_indices(model)
-    f_lig, m_lig = tibia_wrench(kin, lig.tibia_points, lig.tibia_forces)
-    n_F = np.einsum("ij,nj->ni", kin.R_FT[0], model.plane_normal[model.face_compartment[faces]])
-    f_con, m_con = tibia_wrench(kin, model.face_centre[faces][None], -(f[0][:, None] * n_F)[None])
-    flexion_moment = float(np.real(lig.generalized[0, 0] + Qc[0, 0]))
+    tension = lig[pt, 2]
+    # d(extension moment)/d(vastii force): tendon moment arm x patellar lever ratio
+    w = tension / tension.sum() if tension.sum() > 0 else np.full(len(pt), 1.0 / len(pt))
+    moment_arm = float(np.dot(w, lig[pt, 3]) * misc[6] / np.dot(w, lig[pt, 4]))
+    contacts = {}
+    for ci, side in enumerate(contact.COMPARTMENTS):
+        f = con[ci, 0]
+        cop = con[ci, 1:4] / f if f > 0 else np.full(3, np.nan)
+        contacts[side] = contact.CompartmentContact(float(f), cop, float(con[ci, 4]), float(con[ci, 5]), int(con[ci, 6]))
     acl = model.ligament_index("pACL")
     r_acl = model.lig_insertion[acl] if model.lig_insertion_body[acl] == ligaments.TIBIA else model.lig_origin[acl]
     return EquilibriumResult(
         q=q.copy(), quadriceps_force=quadriceps_force, load=load, iterations=int(iterations),
         residual=float(np.abs(r).max()),
-        ligament_length=np.real(lig.length[0]), ligament_strain=np.real(lig.strain[0]),
-        ligament_force=np.real(lig.force[0]),
-        contact=contact.compartment_summary(model, faces, depth, f, c_T),
-        patellar_tendon_force=float(np.real(lig.force[0, pt]).sum()),
-        flexion_moment=flexion_moment,
-        extensor_moment_arm=extensor.extensor_moment_arm(model, kin, np.real(lig.force[0, pt])),
-        reaction_force=f_lig + f_con, reaction_moment=m_lig + m_con,
-        acl_tibial_attachment=np.real(tibia_points(kin, r_acl[None, :])[0, 0]),
+        ligament_length=lig[:, 0].copy(), ligament_strain=lig[:, 1].copy(), ligament_force=lig[:, 2].copy(),
+        contact=contacts,
+        patellar_tendon_force=float(tension.sum()),
+        flexion_moment=float(-moment_F[2]),          # generalized force on flexion (rotation about -z)
+        extensor_moment_arm=moment_arm,
+        reaction_force=R.T @ force_F, reaction_moment=R.T @ moment_F,
+        acl_tibial_attachment=model.knee_centre + q[3:6] + R @ r_acl,
         ligament_names=model.ligament_names,
     )

@@ -43,13 +43,33 @@ def _rotation(flex, add, rot):
 
 
 @njit(cache=True)
-def _cross(a, b):
-    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+def _tadd(a, b):
+    return (a[0] + b[0], a[1] + b[1], a[2] + b[2])
 
 
 @njit(cache=True)
-def _norm(v):
-    return cmath.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+def _tsub(a, b):
+    return (a[0] - b[0], a[1] - b[1], a[2] - b[2])
+
+
+@njit(cache=True)
+def _tscale(a, k):
+    return (a[0] * k, a[1] * k, a[2] * k)
+
+
+@njit(cache=True)
+def _tdot(a, b):
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+@njit(cache=True)
+def _tcross(a, b):
+    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+
+
+@njit(cache=True)
+def _tnorm(a):
+    return cmath.sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2])
 
 
 @njit(cache=True)
@@ -61,8 +81,17 @@ def _acos(x):
 @njit(cache=True)
 def _generalized(q, quad_force, load_f, load_m, knee_centre, face_centre, face_area, face_comp, active,
                  plane_normal, plane_offset, k_cart, lig_ob, lig_o, lig_ib, lig_i, lig_k, lig_l0, lig_et,
-                 lig_wrap, wrap_c, wrap_r, pat_c, pat_r, pat_ratio, pat_lat, quad_p, quad_f):
-    """Generalized forces (7,) complex at coordinates q (7,) complex."""
+                 lig_wrap, wrap_c, wrap_r, pat_c, pat_r, pat_ratio, pat_lat, quad_p, quad_f,
+                 record, out_lig, out_contact, out_misc):
+    """Generalized forces (7,) complex at coordinates q (7,) complex.
+
+    With ``record`` the real parts of the per-element results go into the buffers:
+    out_lig (n_lig, 5): length, strain, tension, flexion generalized force and patella
+    generalized force of a unit tension (patellar bundles); out_contact (2, 7): force,
+    force-weighted centre of pressure (3, tibia frame, unnormalised), area, peak pressure,
+    faces; out_misc (13,): knee-structure force (3) and moment (3) on the tibia (femur frame),
+    the vastii's patella generalized force per newton, contact force (3) and moment (3).
+    """
     R, E = _rotation(q[0], q[1], q[2])
     p_t = np.empty(3, np.complex128)
     for i in range(3):
@@ -76,16 +105,24 @@ def _generalized(q, quad_force, load_f, load_m, knee_centre, face_centre, face_a
     omega_z = -(-pat_ratio / root)            # omega = -dtilt e_z
     ct, st = cmath.cos(-tilt), cmath.sin(-tilt)
 
-    force = np.zeros(3, np.complex128)       # on the tibia, femur frame
-    moment = np.zeros(3, np.complex128)      # about the tibia origin
+    # 3-vectors are tuples here: no heap allocation inside the loops
+    fx, fy, fz, mx, my, mz = 0j, 0j, 0j, 0j, 0j, 0j     # on the tibia (femur frame), about its origin
     q_patella = 0j
+    pt = (p_t[0], p_t[1], p_t[2])
+    pl = (pole[0], pole[1], pole[2])
 
     def body_point(body, r):
         if body == 1:
-            return p_t + R @ r.astype(np.complex128)
+            return (pt[0] + R[0, 0] * r[0] + R[0, 1] * r[1] + R[0, 2] * r[2],
+                    pt[1] + R[1, 0] * r[0] + R[1, 1] * r[1] + R[1, 2] * r[2],
+                    pt[2] + R[2, 0] * r[0] + R[2, 1] * r[1] + R[2, 2] * r[2])
         if body == 2:
-            return pole + np.array([ct * r[0] - st * r[1], st * r[0] + ct * r[1], r[2] + 0j])
-        return r.astype(np.complex128)
+            return (pl[0] + ct * r[0] - st * r[1], pl[1] + st * r[0] + ct * r[1], pl[2] + r[2])
+        return (r[0] + 0j, r[1] + 0j, r[2] + 0j)
+
+    def patella_rate(p):
+        # d(point)/ds for a point fixed to the patella: dpole + omega x (p - pole), omega = omega_z e_z
+        return (dpole[0] - omega_z * (p[1] - pl[1]), dpole[1] + omega_z * (p[0] - pl[0]), dpole[2])
 
     n_lig = lig_k.shape[0]
     for b in range(n_lig):
@@ -94,47 +131,59 @@ def _generalized(q, quad_force, load_f, load_m, knee_centre, face_centre, face_a
         next_a = c
         next_c = a
         w = lig_wrap[b]
+        length = _tnorm(_tsub(c, a))
         if w >= 0:
-            ra = a - wrap_c[w]
-            rc = c - wrap_c[w]
-            da, dc = _norm(ra), _norm(rc)
-            ua, uc = ra / da, rc / dc
-            cos_ac = ua[0] * uc[0] + ua[1] * uc[1] + ua[2] * uc[2]
+            wc3 = (wrap_c[w, 0] + 0j, wrap_c[w, 1] + 0j, wrap_c[w, 2] + 0j)
+            ra, rc = _tsub(a, wc3), _tsub(c, wc3)
+            da, dc = _tnorm(ra), _tnorm(rc)
+            ua, uc = _tscale(ra, 1.0 / da), _tscale(rc, 1.0 / dc)
+            cos_ac = _tdot(ua, uc)
             rad = wrap_r[w]
             alpha_a, alpha_c = _acos(rad / da), _acos(rad / dc)
             arc = _acos(cos_ac) - alpha_a - alpha_c
             if arc.real > 0.0:
                 length = cmath.sqrt(da * da - rad * rad) + cmath.sqrt(dc * dc - rad * rad) + rad * arc
-                wa = uc - cos_ac * ua
-                wa = wa / _norm(wa)
-                wc = ua - cos_ac * uc
-                wc = wc / _norm(wc)
-                next_a = wrap_c[w] + rad * (cmath.cos(alpha_a) * ua + cmath.sin(alpha_a) * wa)
-                next_c = wrap_c[w] + rad * (cmath.cos(alpha_c) * uc + cmath.sin(alpha_c) * wc)
-            else:
-                length = _norm(c - a)
-        else:
-            length = _norm(c - a)
+                wa = _tsub(uc, _tscale(ua, cos_ac))
+                wa = _tscale(wa, 1.0 / _tnorm(wa))
+                wcc = _tsub(ua, _tscale(uc, cos_ac))
+                wcc = _tscale(wcc, 1.0 / _tnorm(wcc))
+                next_a = _tadd(wc3, _tscale(_tadd(_tscale(ua, cmath.cos(alpha_a)), _tscale(wa, cmath.sin(alpha_a))), rad))
+                next_c = _tadd(wc3, _tscale(_tadd(_tscale(uc, cmath.cos(alpha_c)), _tscale(wcc, cmath.sin(alpha_c))), rad))
         strain = length / lig_l0[b] - 1.0
         et = lig_et[b]
         if strain.real <= 0.0:
-            continue
+            tension = 0.0 * strain                               # slack
         elif strain.real < et:
             tension = 0.5 * lig_k[b] / et * strain * strain      # toe region
         else:
             tension = lig_k[b] * (strain - 0.5 * et)             # linear region
+        if record:
+            out_lig[b, 0], out_lig[b, 1], out_lig[b, 2] = length.real, strain.real, tension.real
+            out_lig[b, 3], out_lig[b, 4] = 0.0, 0.0
+        elif strain.real <= 0.0:
+            continue
         for end in range(2):
             body = lig_ob[b] if end == 0 else lig_ib[b]
             p = a if end == 0 else c
-            d = (next_a - a) if end == 0 else (next_c - c)
-            f = tension * d / _norm(d)
+            d = _tsub(next_a, a) if end == 0 else _tsub(next_c, c)
+            u = _tscale(d, 1.0 / _tnorm(d))
             if body == 1:
-                force += f
-                moment += _cross(p - p_t, f)
+                mu = _tcross(_tsub(p, pt), u)
+                fx += tension * u[0]
+                fy += tension * u[1]
+                fz += tension * u[2]
+                mx += tension * mu[0]
+                my += tension * mu[1]
+                mz += tension * mu[2]
+                if record:
+                    out_lig[b, 3] = (E[0, 0] * mu[0] + E[1, 0] * mu[1] + E[2, 0] * mu[2]).real
             elif body == 2:
-                rel = p - pole
-                dp = dpole + np.array([-omega_z * rel[1], omega_z * rel[0], 0j])
-                q_patella += f[0] * dp[0] + f[1] * dp[1] + f[2] * dp[2]
+                h = _tdot(u, patella_rate(p))
+                q_patella += tension * h
+                if record:
+                    out_lig[b, 4] = h.real
+    force = np.array([fx, fy, fz])
+    moment = np.array([mx, my, mz])
 
     # elastic-foundation contact on the plateau planes (tibia frame normals n, rotated: R n)
     rn = np.empty((2, 3), np.complex128)
@@ -153,6 +202,19 @@ def _generalized(q, quad_force, load_f, load_m, knee_centre, face_centre, face_a
             continue
         s = -k_cart * face_area[i] * depth
         gx, gy, gz = s * nx, s * ny, s * nz
+        if record:
+            # face centre in the tibia frame, moved onto the plane
+            ctx = R[0, 0] * rx + R[1, 0] * ry + R[2, 0] * rz
+            cty = R[0, 1] * rx + R[1, 1] * ry + R[2, 1] * rz
+            ctz = R[0, 2] * rx + R[1, 2] * ry + R[2, 2] * rz
+            fn = -s.real
+            out_contact[ci, 0] += fn
+            out_contact[ci, 1] += fn * (ctx.real + depth.real * plane_normal[ci, 0])
+            out_contact[ci, 2] += fn * (cty.real + depth.real * plane_normal[ci, 1])
+            out_contact[ci, 3] += fn * (ctz.real + depth.real * plane_normal[ci, 2])
+            out_contact[ci, 4] += face_area[i]
+            out_contact[ci, 5] = max(out_contact[ci, 5], k_cart * depth.real)
+            out_contact[ci, 6] += 1.0
         fx += gx
         fy += gy
         fz += gz
@@ -165,14 +227,20 @@ def _generalized(q, quad_force, load_f, load_m, knee_centre, face_centre, face_a
     moment[0] += mx
     moment[1] += my
     moment[2] += mz
+    if record:
+        for i in range(3):
+            out_misc[i] = force[i].real
+            out_misc[3 + i] = moment[i].real
+        out_misc[7], out_misc[8], out_misc[9] = fx.real, fy.real, fz.real
+        out_misc[10], out_misc[11], out_misc[12] = mx.real, my.real, mz.real
 
     # vastii on the patella
     pq = body_point(2, quad_p)
-    d = quad_f - pq
-    f = quad_force * d / _norm(d)
-    rel = pq - pole
-    dp = dpole + np.array([-omega_z * rel[1], omega_z * rel[0], 0j])
-    q_patella += f[0] * dp[0] + f[1] * dp[1] + f[2] * dp[2]
+    d = _tsub((quad_f[0] + 0j, quad_f[1] + 0j, quad_f[2] + 0j), pq)
+    hq = _tdot(_tscale(d, 1.0 / _tnorm(d)), patella_rate(pq))
+    q_patella += quad_force * hq
+    if record:
+        out_misc[6] = hq.real
 
     # external load at the tibia origin, tibia frame
     force += R @ load_f.astype(np.complex128)
@@ -214,9 +282,11 @@ def _residual_jacobian(q, quad_force, load_f, load_m, want_jacobian, knee_centre
     residual = np.empty(6)
     jac = np.zeros((6, 6))
     qc = q.astype(np.complex128)
+    no_lig, no_contact, no_misc = np.empty((0, 5)), np.empty((0, 7)), np.empty(0)
     Q = _generalized(qc, quad_force, load_f, load_m, knee_centre, face_centre, face_area, face_comp, active,
                      plane_normal, plane_offset, k_cart, lig_ob, lig_o, lig_ib, lig_i, lig_k, lig_l0, lig_et,
-                     lig_wrap, wrap_c, wrap_r, pat_c, pat_r, pat_ratio, pat_lat, quad_p, quad_f)
+                     lig_wrap, wrap_c, wrap_r, pat_c, pat_r, pat_ratio, pat_lat, quad_p, quad_f,
+                     False, no_lig, no_contact, no_misc)
     for i in range(6):
         residual[i] = Q[1 + i].real
     if want_jacobian:
@@ -225,10 +295,31 @@ def _residual_jacobian(q, quad_force, load_f, load_m, want_jacobian, knee_centre
             qj[1 + j] += 1j * COMPLEX_STEP
             Qj = _generalized(qj, quad_force, load_f, load_m, knee_centre, face_centre, face_area, face_comp, active,
                               plane_normal, plane_offset, k_cart, lig_ob, lig_o, lig_ib, lig_i, lig_k, lig_l0, lig_et,
-                              lig_wrap, wrap_c, wrap_r, pat_c, pat_r, pat_ratio, pat_lat, quad_p, quad_f)
+                              lig_wrap, wrap_c, wrap_r, pat_c, pat_r, pat_ratio, pat_lat, quad_p, quad_f,
+                              False, no_lig, no_contact, no_misc)
             for i in range(6):
                 jac[i, j] = Qj[1 + i].imag / COMPLEX_STEP
     return residual, jac
+
+
+@njit(cache=True)
+def _element_results(q, quad_force, knee_centre, face_centre, face_area, face_comp, n_medial, plane_normal,
+                     plane_offset, k_cart, lig_ob, lig_o, lig_ib, lig_i, lig_k, lig_l0, lig_et, lig_wrap, wrap_c,
+                     wrap_r, pat_c, pat_r, pat_ratio, pat_lat, quad_p, quad_f):
+    active = _active_faces(q, knee_centre, face_centre, n_medial, plane_normal, plane_offset)
+    out_lig = np.zeros((lig_k.shape[0], 5))
+    out_contact = np.zeros((2, 7))
+    out_misc = np.zeros(13)
+    _generalized(q.astype(np.complex128), quad_force, np.zeros(3), np.zeros(3), knee_centre, face_centre, face_area,
+                 face_comp, active, plane_normal, plane_offset, k_cart, lig_ob, lig_o, lig_ib, lig_i, lig_k, lig_l0,
+                 lig_et, lig_wrap, wrap_c, wrap_r, pat_c, pat_r, pat_ratio, pat_lat, quad_p, quad_f,
+                 True, out_lig, out_contact, out_misc)
+    return out_lig, out_contact, out_misc
+
+
+def element_results(model, q, quadriceps_force):
+    """Per-element results at coordinates q (real): see ``_generalized``'s record buffers."""
+    return _element_results(np.asarray(q, float), float(quadriceps_force), *_packed(model))
 
 
 def _packed(model):

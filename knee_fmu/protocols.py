@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import literature as lit
-from .equilibrium import EquilibriumError, TibiaLoad, solve_equilibrium
+from .equilibrium import EquilibriumError, TibiaLoad, extrapolated_start, solve_equilibrium
 from .kinematics import COORDINATES
 
 GRAVITY = 9.81
@@ -70,12 +70,7 @@ def passive_flexion(model, max_deg=100, step_deg=1.0, required_deg=90, quadricep
     """Passive flexion from 0 deg in steps, warm-started; stops quietly past ``required_deg``."""
     angles, results, failed = [], [], None
     for deg in np.arange(0.0, max_deg + 1e-9, step_deg):
-        # warm start: linear extrapolation of the last two solutions
-        start = None
-        if len(results) >= 2:
-            start = 2.0 * results[-1].q - results[-2].q
-        elif results:
-            start = results[-1].q
+        start = extrapolated_start(results[-1] if results else None, results[-2] if len(results) >= 2 else None)
         try:
             res = solve_equilibrium(model, np.radians(deg), quadriceps_force, warm_start=start)
         except EquilibriumError:

@@ -188,6 +188,8 @@ class KneeModel(Fmi2Slave):
         self._outputs = {r[0]: 0.0 for r in REAL_OUTPUTS}
         self._outputs.update({CONVERGED: False, ITERATIONS: 0, RESIDUAL: 0.0})
         self._q = None          # (7,) coordinates of the last valid solve: the warm start
+        self._q_before = None   # (7,) coordinates of the valid solve before it, and
+        self._last_step = 0.0   # the step size between the two: a linear predictor
         self._initialized = False
         self._init_error = None  # message when the model could not be loaded
         self._model = None
@@ -394,7 +396,9 @@ class KneeModel(Fmi2Slave):
                     return False
             problem = self._check_inputs()
             if problem is None:
-                problem = self._solve(self._q)
+                problem = self._solve(self._predicted_start(step_size), step_size)
+                if problem is not None and self._q_before is not None:
+                    problem = self._solve(self._q, step_size)     # retry from the last solution itself
             if problem is not None:
                 self.log(f"t = {t_end:.9g} s: step discarded: {problem}", Fmi2Status.discard)
                 return False
@@ -419,7 +423,13 @@ class KneeModel(Fmi2Slave):
                     f"[{lo:.6g}, {hi:.6g}] rad")
         return None
 
-    def _solve(self, warm_start):
+    def _predicted_start(self, step_size):
+        """Warm start: the last solution, extrapolated linearly in time over the last two steps."""
+        if self._q_before is None or self._last_step <= 0.0:
+            return self._q
+        return knee.extrapolated_start(self._q, self._q_before, step_size / self._last_step)
+
+    def _solve(self, warm_start, step_size=0.0):
         """Solve, and on success copy the outputs; returns a problem message or None."""
         i = self._inputs
         load = knee.TibiaLoad(force=tuple(i[n] for n in LOAD_FORCE), moment=tuple(i[n] for n in LOAD_MOMENT))
@@ -442,6 +452,8 @@ class KneeModel(Fmi2Slave):
             out[name] = values[name]
         out[CONVERGED] = bool(values[CONVERGED])
         out[ITERATIONS] = int(values[ITERATIONS])
+        self._q_before = self._q if step_size > 0.0 else None
+        self._last_step = float(step_size)
         self._q = [float(x) for x in np.asarray(res.q, dtype=float)]
         return None
 
@@ -455,6 +467,8 @@ class KneeModel(Fmi2Slave):
             "inputs": dict(self._inputs),
             "outputs": dict(self._outputs),
             "q": None if self._q is None else list(self._q),
+            "q_before": None if self._q_before is None else list(self._q_before),
+            "last_step": self._last_step,
             "initialized": self._initialized,
             "init_error": self._init_error,
         }
@@ -466,6 +480,8 @@ class KneeModel(Fmi2Slave):
         self._inputs = dict(state["inputs"])
         self._outputs = dict(state["outputs"])
         self._q = None if state["q"] is None else [float(x) for x in state["q"]]
+        self._q_before = None if state["q_before"] is None else [float(x) for x in state["q_before"]]
+        self._last_step = float(state["last_step"])
         self._initialized = state["initialized"]
         self._init_error = state["init_error"]
         # the model follows (model_file, parameters): rebuilt lazily in do_step when they differ

@@ -128,17 +128,21 @@ def test_simulate_flexion_sweep_equals_python_api(knee_unzipdir, model):
     assert result["knee.flexion"][-1] == pytest.approx(90.0 * DEG, abs=1e-12)
 
     # the FMU solves at the end of each step with the inputs held over it; same chain of warm starts
-    q = None
+    # (the last solution extrapolated over the last two steps)
+    q_last = q_before = None
     for row in result:
+        start = knee_fmu.extrapolated_start(q_last, q_before)
         res, expected = python_api_outputs(model, float(row["knee.flexion"]), float(row["quadriceps.force"]),
-                                           warm_start=q)
-        q = res.q
+                                           warm_start=start)
+        q_before = None if q_last is None or row["time"] == 0.0 else q_last
+        q_last = res.q
         for name in OUTPUTS:
             got, want = row[name], expected[name]
             if isinstance(want, bool) or name == "solver.iterations":
                 assert got == want, name
             else:
-                assert got == pytest.approx(want, rel=1e-9, abs=1e-12), (name, row["time"])
+                # abs: outputs that are zero up to round-off (free-direction reaction = residual)
+                assert got == pytest.approx(want, rel=1e-9, abs=1e-9), (name, row["time"])
 
 
 def test_laxity_through_tibia_load_inputs(open_knee, model):

@@ -80,3 +80,31 @@ def test_compiled_kernel_matches_with_mcl_wrapping(model):
     r_fast, j_fast = residual_and_jacobian(model, q, 50.0)
     np.testing.assert_allclose(r_fast, r_ref, rtol=1e-9, atol=1e-9)
     np.testing.assert_allclose(j_fast, j_ref, rtol=1e-9, atol=1e-6)
+
+
+def test_result_matches_the_element_functions(model):
+    """The compiled result post-processing equals the numpy element functions."""
+    from knee_fmu import contact, extensor, ligaments
+    from knee_fmu.kinematics import kinematics, tibia_wrench
+
+    res = solve_equilibrium(model, np.radians(20.0), 200.0, load=TibiaLoad((30.0, 0.0, 0.0), (0.0, 1.0, 2.0)))
+    kin = kinematics(model, res.q)
+    lig = ligaments.ligament_forces(model, kin)
+    np.testing.assert_allclose(res.ligament_force, np.real(lig.force[0]), rtol=1e-10, atol=1e-9)
+    Qc, faces, depth, f, c_T = contact.contact_forces(model, kin)
+    summary = contact.compartment_summary(model, faces, depth, f, c_T)
+    for side in ("medial", "lateral"):
+        assert res.contact[side].force == pytest.approx(summary[side].force, rel=1e-10)
+        np.testing.assert_allclose(res.contact[side].cop, summary[side].cop, atol=1e-12)
+        assert res.contact[side].area == pytest.approx(summary[side].area, rel=1e-12)
+    n_F = np.einsum("ij,nj->ni", kin.R_FT[0], model.plane_normal[model.face_compartment[faces]])
+    f_lig, m_lig = tibia_wrench(kin, lig.tibia_points, lig.tibia_forces)
+    f_con, m_con = tibia_wrench(kin, model.face_centre[faces][None], -(np.real(f[0])[:, None] * n_F)[None])
+    np.testing.assert_allclose(res.reaction_force, f_lig + f_con, atol=1e-8)
+    np.testing.assert_allclose(res.reaction_moment, m_lig + m_con, atol=1e-9)
+    # flexion moment: generalized force of ligaments and contact on the flexion coordinate
+    assert res.flexion_moment == pytest.approx(float(np.real(lig.generalized[0, 0] + Qc[0, 0])), abs=1e-9)
+    pt = extensor.patellar_tendon_indices(model)
+    assert res.extensor_moment_arm == pytest.approx(extensor.extensor_moment_arm(model, kin, res.ligament_force[pt]), rel=1e-9)
+    # the external load is balanced by the knee structures in the free directions
+    assert res.reaction_force[0] == pytest.approx(-30.0, abs=0.01)

@@ -1,0 +1,437 @@
+"""Automatic calibration of ligament slack lengths (and optionally stiffnesses) against the battery.
+
+The seed tuned ligament properties by hand. Here ``scipy.optimize.least_squares`` (trust-region
+reflective, bounded) minimises
+
+    sum over battery rows  d_r^2  +  sum over fitted parameters  (w * (x_i - x_nominal_i) / s_i)^2
+
+where ``d_r`` is the distance of row r outside its literature range divided by the range's width
+(0 inside; a row that does not converge counts ``FAIL_RESIDUAL``, a battery that fails counts it for
+every row), ``w`` the pull towards the nominal values (default 0.05) and ``s_i`` 1% strain for slack
+lengths, 1000 N/strain for stiffnesses.
+
+Slack lengths are fitted as reference strains at full extension, ``slack = L_ref / (1 + e)``, with
+``L_ref`` the bundle's length with all coordinates zero. Bounds (``bounds="table1"``, the default):
+``-10% <= e <= +10%`` (the 10% physiological strain limit, seed ref. [66]) intersected with the seed
+Table 1 literature range of the slack length where it gives one; where the two do not overlap (the
+Table 1 lengths belong to other attachment sites) the strain window is kept and the conflict reported.
+``bounds="strain"`` uses the strain window only. Stiffness bounds: Table 1's per-bundle literature range
+where given, else 50-200% of nominal.
+
+The Jacobian is a forward difference whose perturbed batteries run in parallel on the study's runner.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import re
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .execution import ExecutionPlan, Runner, SampleStore, StudyError, plan_execution
+
+STRAIN_WINDOW = (-0.10, 0.10)
+FAIL_RESIDUAL = 1.0
+PULL_WEIGHT = 0.05
+PULL_SCALE_STRAIN = 0.01
+PULL_SCALE_STIFFNESS = 1000.0
+STEP_STRAIN = 1e-3
+STEP_STIFFNESS = 50.0
+
+# seed Table 1: slack-length literature ranges (m) where the table gives one
+TABLE1_SLACK_RANGE = {
+    "aACL": (0.02215, 0.0365), "pACL": (0.02215, 0.0365),
+    "aPCL": (0.0295, 0.032), "pPCL": (0.0295, 0.032),
+    "LCL": (0.0487, 0.0509),
+    "PTm": (0.0415, 0.0578), "PTc": (0.0415, 0.0578), "PTl": (0.0415, 0.0578),
+}
+# seed Table 1: per-bundle stiffness ranges (N/strain) from other models / tensile tests where per bundle
+TABLE1_STIFFNESS_RANGE = {
+    "aACL": (1000.0, 5000.0), "pACL": (1500.0, 5000.0),
+    "aPCL": (2600.0, 9000.0), "pPCL": (1580.0, 9000.0),
+    "LCL": (1300.0, 8000.0),
+}
+
+
+# ---------------------------------------------------------------------------
+# objective
+
+def row_residuals(rows):
+    """Distance outside each literature range / range width (0 inside; FAIL_RESIDUAL if not converged)."""
+    out = []
+    for r in rows:
+        v, lo, hi = r["model"], r["lit_min"], r["lit_max"]
+        if v is None:
+            out.append(FAIL_RESIDUAL)
+            continue
+        width = max(hi - lo, 1e-9)
+        out.append(max(lo - v, 0.0, v - hi) / width)
+    return np.array(out, float)
+
+
+class Variables:
+    """The fitted parameters: reference strains of ``bundles`` (then stiffnesses of ``stiffness_bundles``)."""
+
+    def __init__(self, model, bundles, stiffness_bundles=(), bounds="table1"):
+        from ..ligaments import reference_lengths
+
+        if bounds not in ("table1", "strain"):
+            raise StudyError(f"--bounds = {bounds!r}: must be 'table1' or 'strain'")
+        for name in list(bundles) + list(stiffness_bundles):
+            if name not in model.ligament_names:
+                raise StudyError(f"unknown bundle {name!r}; valid names: {list(model.ligament_names)}")
+        if not bundles and not stiffness_bundles:
+            raise StudyError("nothing to fit: no bundles given")
+        self.bundles = list(dict.fromkeys(bundles))
+        self.stiffness_bundles = list(dict.fromkeys(stiffness_bundles))
+        self.l_ref = reference_lengths(model)
+        idx = [model.ligament_index(b) for b in self.bundles]
+        slack = model.ligament_slack_length[idx]
+        self.strain_nominal = self.l_ref[idx] / slack - 1.0
+        lo, hi, source = [], [], {}
+        for b, i in zip(self.bundles, idx):
+            e_lo, e_hi = STRAIN_WINDOW
+            src = f"reference strain {100 * e_lo:+.0f}% to {100 * e_hi:+.0f}% at full extension"
+            if bounds == "table1" and b in TABLE1_SLACK_RANGE:
+                s_lo, s_hi = TABLE1_SLACK_RANGE[b]
+                t_lo, t_hi = self.l_ref[i] / s_hi - 1.0, self.l_ref[i] / s_lo - 1.0
+                if max(e_lo, t_lo) < min(e_hi, t_hi):
+                    e_lo, e_hi = max(e_lo, t_lo), min(e_hi, t_hi)
+                    src += f", intersected with Table 1 slack length {1e3 * s_lo:g}-{1e3 * s_hi:g} mm"
+                else:
+                    src += (f"; Table 1 slack length {1e3 * s_lo:g}-{1e3 * s_hi:g} mm is not used: it would need "
+                            f"{100 * t_lo:+.1f}% to {100 * t_hi:+.1f}% strain with these attachment sites")
+            lo.append(e_lo)
+            hi.append(e_hi)
+            source[f"{b}.reference_strain"] = src
+        kidx = [model.ligament_index(b) for b in self.stiffness_bundles]
+        self.stiffness_nominal = model.ligament_stiffness[kidx].astype(float)
+        for b, k in zip(self.stiffness_bundles, self.stiffness_nominal):
+            if b in TABLE1_STIFFNESS_RANGE:
+                a, c = TABLE1_STIFFNESS_RANGE[b]
+                source[f"{b}.stiffness"] = f"Table 1 per-bundle literature range {a:g}-{c:g} N/strain"
+            else:
+                a, c = 0.5 * k, 2.0 * k
+                source[f"{b}.stiffness"] = "50-200% of nominal (Table 1 gives no per-bundle range)"
+            lo.append(a)
+            hi.append(c)
+        self.lower, self.upper = np.array(lo, float), np.array(hi, float)
+        self.bound_source = source
+        self.names = [f"{b}.reference_strain" for b in self.bundles] + [f"{b}.stiffness" for b in self.stiffness_bundles]
+        self.nominal = np.concatenate([self.strain_nominal, self.stiffness_nominal])
+        self.scale = np.array([PULL_SCALE_STRAIN] * len(self.bundles) + [PULL_SCALE_STIFFNESS] * len(self.stiffness_bundles))
+        self.step = np.array([STEP_STRAIN] * len(self.bundles) + [STEP_STIFFNESS] * len(self.stiffness_bundles))
+        self._idx = idx
+
+    def overrides(self, x):
+        """(slack_length, stiffness) override dicts for KneeModel.with_overrides."""
+        ne = len(self.bundles)
+        slack = {b: float(self.l_ref[i] / (1.0 + e)) for b, i, e in zip(self.bundles, self._idx, x[:ne])}
+        stiff = {b: float(k) for b, k in zip(self.stiffness_bundles, x[ne:])}
+        return slack, stiff
+
+
+def evaluate_calibration(context, x):
+    """Sample task: battery rows of the model at variables ``x``."""
+    from ..protocols import run_battery
+
+    var = context["variables"]
+    slack, stiff = var.overrides(np.asarray(x, float))
+    model = context["model"].with_overrides(slack_length=slack, stiffness=stiff or None)
+    rows = run_battery(model).rows
+    return {"outcomes": {"rows": rows}, "status": "ok"}
+
+
+class Objective:
+    """Residuals and forward-difference Jacobian; every battery goes through the runner, cached by x."""
+
+    def __init__(self, model, variables: Variables, runner: Runner, pull=PULL_WEIGHT, n_rows=None, progress=False):
+        self.context = {"model": model, "variables": variables}
+        self.var = variables
+        self.runner = runner
+        self.pull = pull
+        self.n_rows = n_rows
+        self.cache = {}
+        self.batteries = 0
+        self.progress = progress
+
+    def _rows(self, points):
+        keys = [tuple(np.round(np.asarray(p, float), 15)) for p in points]
+        todo = [(k, p) for k, p in zip(keys, points) if k not in self.cache]
+        if todo:
+            store = SampleStore.memory()
+            rows, _ = self.runner.run(evaluate_calibration, self.context, [(i, list(map(float, p))) for i, (_, p) in enumerate(todo)],
+                                      store, desc="calibration batteries", progress=self.progress)
+            for i, (k, _) in enumerate(todo):
+                row = rows[i]
+                self.cache[k] = row["outcomes"]["rows"] if row["status"] != "failed" else None
+                self.batteries += 1
+        return [self.cache[k] for k in keys]
+
+    def residuals_of(self, x, rows):
+        if rows is None:
+            d = np.full(self.n_rows, FAIL_RESIDUAL)
+        else:
+            d = row_residuals(rows)
+            self.n_rows = self.n_rows or len(d)
+        return np.concatenate([d, self.pull * (np.asarray(x) - self.var.nominal) / self.var.scale])
+
+    def __call__(self, x):
+        return self.residuals_of(x, self._rows([x])[0])
+
+    def jac(self, x):
+        f0 = self(x)
+        pts, steps = [], []
+        for i, h in enumerate(self.var.step):
+            if x[i] + h > self.var.upper[i]:
+                h = -h
+            p = np.array(x, float)
+            p[i] += h
+            pts.append(p)
+            steps.append(h)
+        J = np.empty((f0.size, len(x)))
+        for i, (p, rows) in enumerate(zip(pts, self._rows(pts))):
+            J[:, i] = (self.residuals_of(p, rows) - f0) / steps[i]
+        return J
+
+    def cost(self, x):
+        f = self(x)
+        return 0.5 * float(f @ f)
+
+
+# ---------------------------------------------------------------------------
+# the study
+
+def default_calibrated_path():
+    from ..model import default_model_path
+
+    return default_model_path().parent / "calibrated_knee.toml"
+
+
+def run_calibration(model=None, out="calibration_out", model_out=None, bundles=None, fit_stiffness=False, bounds="table1",
+                    pull=PULL_WEIGHT, max_nfev=25, plan: ExecutionPlan | None = None, progress=True, runner: Runner | None = None):
+    """Fit slack lengths (and optionally stiffness) so that the battery falls inside the literature ranges.
+
+    Args:
+        model: start model (default: ``load_model()``); its file is the text the calibrated file copies.
+        bundles: bundles whose slack length is fitted; default: those the model file defines by
+            ``reference_strain`` (the femur-tibia bundles).
+        fit_stiffness: also fit the stiffness of the same bundles.
+        max_nfev: budget of objective evaluations for least_squares (each accepted step also costs
+            one battery per variable for the Jacobian).
+        model_out: calibrated model file (default ``models/calibrated_knee.toml``).
+    Writes ``OUT/calibration.json``, ``OUT/calibration_report.md`` and the model file.
+    """
+    from scipy.optimize import least_squares
+
+    from .. import load_model
+    from ..protocols import run_battery
+
+    t0 = time.perf_counter()
+    if isinstance(max_nfev, bool) or int(max_nfev) != max_nfev or max_nfev < 1:
+        raise StudyError(f"--max-nfev = {max_nfev!r}: must be an integer >= 1")
+    if not (pull >= 0):
+        raise StudyError(f"--pull = {pull!r}: must be >= 0")
+    model = load_model() if model is None else model
+    bundles = list(model.reference_strain) if bundles is None else list(bundles)
+    var = Variables(model, bundles, bundles if fit_stiffness else (), bounds=bounds)
+    plan = plan or plan_execution()
+    model_out = Path(model_out) if model_out is not None else default_calibrated_path()
+    out = Path(out)
+    x_nominal = var.nominal.copy()
+    x0 = np.clip(x_nominal, var.lower, var.upper)
+    start_clipped = [n for n, a, b in zip(var.names, x_nominal, x0) if a != b]
+    own_runner = runner is None
+    runner = runner or Runner(plan)
+    try:
+        runner.open()
+        before = run_battery(model)
+        obj = Objective(model, var, runner, pull=pull, n_rows=len(before.rows), progress=False)
+        cost_nominal = 0.5 * float(np.sum(obj.residuals_of(x_nominal, before.rows) ** 2))
+        cost_start = obj.cost(x0)
+        bar = _bar(max_nfev, progress)
+        calls = {"n": 0}
+
+        def fun(x):
+            calls["n"] += 1
+            f = obj(x)
+            bar.update(1)
+            bar.set_postfix(cost=f"{0.5 * f @ f:.4g}", batteries=obj.batteries, refresh=False)
+            return f
+
+        try:
+            res = least_squares(fun, x0, jac=obj.jac, bounds=(var.lower, var.upper), method="trf", x_scale=var.scale,
+                                max_nfev=int(max_nfev), xtol=1e-6, ftol=1e-6, gtol=1e-8)
+        finally:
+            bar.close()
+        x_fit = np.clip(res.x, var.lower, var.upper)
+        cost_fit = obj.cost(x_fit)
+        if cost_fit > cost_start:           # least_squares keeps the best point; guard anyway
+            x_fit, cost_fit = x0, cost_start
+    finally:
+        if own_runner:
+            runner.close()
+    slack, stiff = var.overrides(x_fit)
+    rows_before = sum(r["inside"] for r in before.rows)
+    # the written file is what counts: reload it and run its battery
+    provisional = {"objective": _objective_text(pull), "cost_nominal": cost_nominal, "cost_start": cost_start,
+                   "cost_fit": cost_fit, "rows_inside_before": int(rows_before), "optimizer": res.message,
+                   "nfev": int(res.nfev), "njev": int(res.njev or 0), "batteries": obj.batteries}
+    text = calibrated_model_text(Path(model.source).read_text(), slack, stiff,
+                                 _provenance(model, var, x_nominal, x0, x_fit, provisional, bounds))
+    model_out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = model_out.with_suffix(".toml.tmp")
+    tmp.write_text(text)
+    calibrated = load_model(tmp)
+    for b, v in slack.items():
+        got = calibrated.ligament_slack_length[calibrated.ligament_index(b)]
+        if abs(got - v) > 1e-9:
+            raise RuntimeError(f"calibrated file gives {b} slack length {got} instead of {v}")
+    after = run_battery(calibrated)
+    rows_after = sum(r["inside"] for r in after.rows)
+    text = text.replace("# rows inside after: (pending)", f"# rows inside after: {rows_after} of {len(after.rows)}")
+    tmp.write_text(text)
+    tmp.replace(model_out)
+    wall = time.perf_counter() - t0
+    fitted = {}
+    for k, name in enumerate(var.names):
+        b, kind = name.split(".")
+        entry = {"nominal": float(x_nominal[k]), "start": float(x0[k]), "fitted": float(x_fit[k]),
+                 "lower": float(var.lower[k]), "upper": float(var.upper[k]), "bounds_from": var.bound_source[name],
+                 "at_bound": bool(np.isclose(x_fit[k], var.lower[k]) or np.isclose(x_fit[k], var.upper[k]))}
+        if kind == "reference_strain":
+            i = model.ligament_index(b)
+            entry.update(slack_length_nominal=float(model.ligament_slack_length[i]), slack_length_fitted=slack[b])
+        fitted[name] = entry
+    doc = {"rows_inside_before": int(rows_before), "rows_inside_after": int(rows_after), "rows_total": len(before.rows),
+           "fitted": fitted, "slack_length": slack, "stiffness": stiff,
+           "objective": _objective_text(pull), "cost_nominal": cost_nominal, "cost_start": cost_start, "cost_fitted": cost_fit,
+           "cost_fitted_file": 0.5 * float(np.sum(obj.residuals_of(x_fit, after.rows) ** 2)),
+           "start_clipped_to_bounds": start_clipped, "bounds": bounds, "pull": pull, "max_nfev": int(max_nfev),
+           "optimizer": {"status": int(res.status), "message": res.message, "nfev": int(res.nfev), "njev": int(res.njev or 0),
+                         "success": bool(res.success)},
+           "batteries": obj.batteries, "wall_s": wall, "execution": plan.describe(), "model_in": model.source,
+           "model_out": str(model_out),
+           "rows": [{"case": a["case"], "angle_deg": a["angle_deg"], "unit": a["unit"], "lit_min": a["lit_min"], "lit_max": a["lit_max"],
+                     "before": a["model"], "after": b_["model"], "inside_before": a["inside"], "inside_after": b_["inside"]}
+                    for a, b_ in zip(before.rows, after.rows)]}
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "calibration.json").write_text(json.dumps(doc, indent=1))
+    write_calibration_report(doc, out)
+    return doc
+
+
+def _bar(total, enabled):
+    import sys
+
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc="calibration (objective evaluations)", unit="eval", file=sys.stderr, disable=not enabled)
+
+
+def _objective_text(pull):
+    return (f"least squares: sum over battery rows of (distance outside the literature range / range width)^2 "
+            f"(a row that does not converge counts {FAIL_RESIDUAL:g}), plus sum of ({pull:g} * (x - nominal) / scale)^2 "
+            f"with scale {100 * PULL_SCALE_STRAIN:g}% strain for reference strains, {PULL_SCALE_STIFFNESS:g} N/strain for stiffness")
+
+
+def _provenance(model, var, x_nominal, x0, x_fit, info, bounds):
+    now = _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+    lines = [
+        "# ---------------------------------------------------------------------------",
+        f"# CALIBRATED by `knee-fmu calibrate` (knee_fmu.studies.calibration), {now}.",
+        f"# Copy of {Path(model.source).name} with fitted slack lengths replacing the fitted bundles'",
+        "# reference_strain lines (slack = L_ref / (1 + e), L_ref = length with all coordinates zero).",
+        f"# Objective: {info['objective']}.",
+        "# Optimizer: scipy.optimize.least_squares, method trf, bounded; forward-difference Jacobian.",
+        f"# Result: {info['optimizer']} nfev {info['nfev']}, njev {info['njev']}, batteries {info['batteries']}.",
+        f"# Cost: nominal {info['cost_nominal']:.4g}, start {info['cost_start']:.4g}, fitted {info['cost_fit']:.4g}.",
+        f"# rows inside before: {info['rows_inside_before']}",
+        "# rows inside after: (pending)",
+        f"# Bounds ({bounds}); per parameter: nominal -> start -> fitted [lower, upper] (source):",
+    ]
+    for k, name in enumerate(var.names):
+        fmt = (lambda v: f"{100 * v:+.2f}%") if name.endswith("reference_strain") else (lambda v: f"{v:.0f}")
+        lines.append(f"#   {name}: {fmt(x_nominal[k])} -> {fmt(x0[k])} -> {fmt(x_fit[k])} "
+                     f"[{fmt(var.lower[k])}, {fmt(var.upper[k])}] ({var.bound_source[name]})")
+    lines.append("# ---------------------------------------------------------------------------")
+    return lines
+
+
+def calibrated_model_text(text, slack_length: dict, stiffness: dict, provenance_lines=()):
+    """The model file text with ``slack_length`` lines for the given bundles (replacing their
+    ``reference_strain`` or ``slack_length`` line) and the given stiffnesses, plus a provenance header.
+
+    Raises ValueError if a bundle or its line is not found.
+    """
+    lines = text.splitlines()
+    out = []
+    current = None
+    seen_slack, seen_stiff = set(), set()
+    name_re = re.compile(r'^\s*name\s*=\s*"([^"]+)"')
+    key_re = re.compile(r"^(\s*)(reference_strain|slack_length|stiffness)\s*=\s*([^#]*?)\s*(#.*)?$")
+    for line in lines:
+        s = line.strip()
+        if s.startswith("["):
+            current = "ligament" if s == "[[ligament]]" else None
+            out.append(line)
+            continue
+        if current is not None:
+            m = name_re.match(line)
+            if m and current == "ligament":
+                current = m.group(1)
+                out.append(line)
+                continue
+            m = key_re.match(line)
+            if m and current in slack_length and m.group(2) in ("reference_strain", "slack_length"):
+                old = f"{m.group(2)} = {m.group(3)}"
+                out.append(f"{m.group(1)}slack_length = {slack_length[current]:.9f}   # calibrated (was {old})")
+                seen_slack.add(current)
+                continue
+            if m and current in stiffness and m.group(2) == "stiffness":
+                out.append(f"{m.group(1)}stiffness = {stiffness[current]:.1f}   # calibrated (was {m.group(3)})")
+                seen_stiff.add(current)
+                continue
+        out.append(line)
+    missing = [b for b in slack_length if b not in seen_slack] + [b for b in stiffness if b not in seen_stiff]
+    if missing:
+        raise ValueError(f"bundles not found in the model file text: {missing}")
+    head = list(provenance_lines)
+    return "\n".join(head + out) + "\n"
+
+
+def write_calibration_report(doc, out):
+    lines = ["# Calibration of ligament parameters against the battery\n",
+             f"Start model `{Path(doc['model_in']).name}`, calibrated model `{doc['model_out']}`.\n",
+             f"Objective: {doc['objective']}.\n",
+             f"Optimizer: {doc['optimizer']['message']} (nfev {doc['optimizer']['nfev']}, njev {doc['optimizer']['njev']}, "
+             f"{doc['batteries']} batteries, budget max_nfev {doc['max_nfev']}); wall time {doc['wall_s']:.1f} s ({doc['execution']}).\n",
+             f"**Rows inside the literature ranges: {doc['rows_inside_before']} before, {doc['rows_inside_after']} after "
+             f"(of {doc['rows_total']}).** Cost {doc['cost_nominal']:.4g} (nominal) -> {doc['cost_fitted_file']:.4g} (calibrated file).\n"]
+    if doc["start_clipped_to_bounds"]:
+        lines.append(f"Nominal values outside their bounds, start clipped: {', '.join(doc['start_clipped_to_bounds'])}.\n")
+    lines += ["## Fitted values\n", "| parameter | nominal | fitted | bounds | slack length nominal -> fitted (mm) | bounds from |",
+              "|---|---|---|---|---|---|"]
+    for name, e in doc["fitted"].items():
+        if name.endswith("reference_strain"):
+            f = lambda v: f"{100 * v:+.2f}%"  # noqa: E731
+            sl = f"{1e3 * e['slack_length_nominal']:.2f} -> {1e3 * e['slack_length_fitted']:.2f}"
+        else:
+            f = lambda v: f"{v:.0f}"  # noqa: E731
+            sl = ""
+        lines.append(f"| {name} | {f(e['nominal'])} | {f(e['fitted'])}{' (at bound)' if e['at_bound'] else ''} | "
+                     f"{f(e['lower'])} to {f(e['upper'])} | {sl} | {e['bounds_from']} |")
+    lines += ["\n## Battery rows before and after\n", "| case | angle | before | after | unit | literature | inside before | inside after |",
+              "|---|---|---|---|---|---|---|---|"]
+    for r in doc["rows"]:
+        a = "all" if r["angle_deg"] is None else f"{r['angle_deg']:.0f}"
+        fmt = lambda v: "n/a" if v is None else f"{v:.2f}"  # noqa: E731
+        lines.append(f"| {r['case']} | {a} | {fmt(r['before'])} | {fmt(r['after'])} | {r['unit']} | {r['lit_min']:g} to {r['lit_max']:g} | "
+                     f"{'yes' if r['inside_before'] else 'no'} | {'yes' if r['inside_after'] else 'no'} |")
+    (Path(out) / "calibration_report.md").write_text("\n".join(lines) + "\n")
+
+
+__all__ = ["run_calibration", "calibrated_model_text", "row_residuals", "Variables", "Objective", "TABLE1_SLACK_RANGE"]

@@ -1,0 +1,152 @@
+"""Command line of the studies: ``knee-fmu sensitivity mc | sensitivity sobol | calibrate``.
+
+``add_study_commands(subparsers)`` adds the subcommands to knee_fmu's CLI; each sets ``func``.
+Bad options raise ``StudyError`` (a ValueError) before any work; the main CLI prints it.
+"""
+
+from __future__ import annotations
+
+import sys
+
+from .execution import SCHEDULER_ENV, StudyError, plan_execution
+from .sobol import DEFAULT_BASE_N
+
+
+def _csv(value):
+    items = [v.strip() for v in value.split(",") if v.strip()]
+    if not items:
+        raise StudyError(f"empty list {value!r}")
+    return items
+
+
+def _add_execution(p):
+    p.add_argument("--scheduler", default=None,
+                   help=f"where samples run: 'processes' (default: local process pool), 'serial', 'local' (Dask LocalCluster) "
+                        f"or a Dask scheduler address (tcp://host:8786); default ${SCHEDULER_ENV} if set")
+    p.add_argument("--workers", type=int, default=None, help="worker processes for the pool or LocalCluster (default: cores)")
+    p.add_argument("--model", default=None, help="model TOML (default: bundled models/default_knee.toml)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def _model(args):
+    from .. import load_model
+
+    return load_model(args.model)
+
+
+def cmd_mc(args):
+    from .montecarlo import run_monte_carlo
+
+    plan = plan_execution(args.scheduler, args.workers)
+    model = _model(args)
+    try:
+        doc = run_monte_carlo(model, n=args.n, seed=args.seed, out=args.out, plan=plan,
+                              parameters=_csv(args.parameters) if args.parameters else None,
+                              outcomes=_csv(args.outcomes) if args.outcomes else None,
+                              progress=not args.no_progress, plots=not args.no_plots)
+    except KeyboardInterrupt:
+        print(f"interrupted: finished samples are in {args.out}/mc_samples.jsonl; run the same command to resume", file=sys.stderr)
+        return 130
+    n_sig = sum(bool(h) for h in doc["significant"].values())
+    print(f"{doc['samples_done']} samples done, {doc['samples_failed']} failed, {doc['wall_s']:.1f} s ({doc['execution']}); "
+          f"{n_sig} of {len(doc['outcomes'])} outcomes with a significant parameter (p < 0.05, |r| > 0.5); "
+          f"{doc['clipping']['values_clipped']} sampled values clipped; report {args.out}/mc_report.md")
+    return 0
+
+
+def cmd_sobol(args):
+    from .sobol import run_sobol
+
+    plan = plan_execution(args.scheduler, args.workers)
+    model = _model(args)
+    params = None
+    if args.parameters:
+        params = "all" if args.parameters.strip() == "all" else _csv(args.parameters)
+    try:
+        doc = run_sobol(model, out=args.out, base_n=args.base_n, seed=args.seed, parameters=params,
+                        outcomes=_csv(args.outcomes) if args.outcomes else None, plan=plan, from_mc=args.from_mc,
+                        top_k=args.top_k, mc=args.mc, num_resamples=args.num_resamples, progress=not args.no_progress)
+    except KeyboardInterrupt:
+        print(f"interrupted: finished samples are in {args.out}/sobol_samples.jsonl; run the same command to resume", file=sys.stderr)
+        return 130
+    print(f"{doc['evaluations']} batteries ({doc['evaluations_failed']} failed), {len(doc['parameters'])} parameters, "
+          f"base N {doc['base_n']}, {doc['wall_s']:.1f} s; report {args.out}/sobol_report.md")
+    return 0
+
+
+def cmd_calibrate(args):
+    from .calibration import run_calibration
+
+    plan = plan_execution(args.scheduler, args.workers)
+    model = _model(args)
+    doc = run_calibration(model, out=args.out, model_out=args.model_out, bundles=_csv(args.bundles) if args.bundles else None,
+                          fit_stiffness=args.fit_stiffness, bounds=args.bounds, pull=args.pull, max_nfev=args.max_nfev,
+                          plan=plan, progress=not args.no_progress)
+    print(f"rows inside the literature ranges: {doc['rows_inside_before']} before, {doc['rows_inside_after']} after "
+          f"(of {doc['rows_total']}); cost {doc['cost_nominal']:.4g} -> {doc['cost_fitted_file']:.4g}; "
+          f"calibrated model {doc['model_out']}; report {args.out}/calibration_report.md")
+    return 0
+
+
+def add_study_commands(subparsers):
+    """Add ``sensitivity mc``, ``sensitivity sobol`` and ``calibrate`` to an argparse subparsers object."""
+    sens = subparsers.add_parser("sensitivity", help="sensitivity studies: the seed's Monte Carlo, Sobol indices")
+    sub = sens.add_subparsers(dest="study", required=True)
+
+    mc = sub.add_parser("mc", help="the seed's Monte Carlo: all ligament parameters perturbed at once, Pearson r per outcome")
+    mc.add_argument("--n", type=int, default=36, help="samples (default 36, the seed's; >= 2)")
+    mc.add_argument("--seed", type=int, default=1, help="random seed (default 1)")
+    mc.add_argument("--out", default="mc_out", help="output folder; its sample store makes a rerun resume (default mc_out)")
+    mc.add_argument("--parameters", default=None, help="comma-separated subset, e.g. aACL.slack_length,LCL.stiffness (default all 36)")
+    mc.add_argument("--outcomes", default=None, help="comma-separated subset of outcomes, e.g. anterior_100N@0 (default all rows)")
+    mc.add_argument("--no-plots", action="store_true")
+    _add_execution(mc)
+    mc.set_defaults(func=cmd_mc)
+
+    so = sub.add_parser("sobol", help="Sobol first-order and total indices (SALib, Saltelli sampling)")
+    so.add_argument("--base-n", type=int, default=DEFAULT_BASE_N, help=f"Saltelli base sample size, a power of 2 (default {DEFAULT_BASE_N}); "
+                                                             "batteries = base_n * (parameters + 2)")
+    so.add_argument("--seed", type=int, default=1)
+    so.add_argument("--out", default="sobol_out")
+    so.add_argument("--parameters", default=None, help="comma-separated names or 'all' (default: 8 slack lengths, see the report)")
+    so.add_argument("--from-mc", default=None, help="take the --top-k parameters most often significant in this mc.json (or folder)")
+    so.add_argument("--top-k", type=int, default=8)
+    so.add_argument("--mc", default=None, help="mc.json (or folder) whose Pearson ranking to compare with")
+    so.add_argument("--outcomes", default=None, help="comma-separated subset of outcomes (default all rows)")
+    so.add_argument("--num-resamples", type=int, default=200, help="bootstrap resamples for the confidence intervals")
+    _add_execution(so)
+    so.set_defaults(func=cmd_sobol)
+
+    ca = subparsers.add_parser("calibrate", help="fit slack lengths (optionally stiffness) to the battery's literature ranges")
+    ca.add_argument("--out", default="calibration_out")
+    ca.add_argument("--model-out", default=None, help="calibrated model file (default models/calibrated_knee.toml)")
+    ca.add_argument("--bundles", default=None, help="comma-separated bundles to fit (default: those with reference_strain in the model file)")
+    ca.add_argument("--fit-stiffness", action="store_true", help="also fit the stiffness of the same bundles")
+    ca.add_argument("--bounds", choices=("table1", "strain"), default="table1",
+                    help="table1: +/-10%% reference strain intersected with Table 1 slack ranges where compatible; strain: +/-10%% only")
+    ca.add_argument("--pull", type=float, default=0.05, help="weight of the pull towards nominal values (per 1%% strain)")
+    ca.add_argument("--max-nfev", type=int, default=25, help="objective evaluations budget for least_squares")
+    _add_execution(ca)
+    ca.set_defaults(func=cmd_calibrate)
+    return subparsers
+
+
+def main(argv=None):
+    """Stand-alone entry (``python -m knee_fmu.studies.cli``) until knee_fmu.cli calls add_study_commands."""
+    import argparse
+
+    from ..equilibrium import EquilibriumError
+    from ..model import ModelValidationError
+
+    p = argparse.ArgumentParser(prog="knee-fmu", description="knee_fmu sensitivity and calibration studies")
+    add_study_commands(p.add_subparsers(dest="command", required=True))
+    args = p.parse_args(argv)
+    try:
+        return args.func(args)
+    except (StudyError, ModelValidationError, FileNotFoundError, ValueError, EquilibriumError) as exc:
+        print(f"knee-fmu: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
