@@ -276,7 +276,8 @@ class CosimResult:
     steps: int = 0
     discarded_steps: int = 0
     iterations: int = 0
-    wall_s: float = 0.0
+    wall_s: float = 0.0         # stepping loop only
+    init_s: float = 0.0         # instantiate + initialize (first run also compiles the knee's kernels)
     simulated_s: float = 0.0
     log: list = field(default_factory=list)
 
@@ -286,6 +287,34 @@ class CosimResult:
     @property
     def real_time_factor(self) -> float:
         return self.simulated_s / self.wall_s if self.wall_s > 0 else float("nan")
+
+
+def extract_cached(fmu_path, extract):
+    """Extract an FMU once into a folder keyed by its content hash, and reuse it.
+
+    A stable folder keeps what the FMU caches on disk between runs (the knee
+    model's compiled kernels); ``KNEE_FMU_CACHE`` overrides the cache root
+    (default ``~/.cache/knee_fmu/fmus``).
+    """
+    import hashlib
+    import os
+    import shutil
+    import tempfile
+
+    digest = hashlib.sha256(Path(fmu_path).read_bytes()).hexdigest()[:20]
+    root = Path(os.environ.get("KNEE_FMU_CACHE", Path.home() / ".cache" / "knee_fmu" / "fmus"))
+    target = root / f"{Path(fmu_path).stem}-{digest}"
+    if (target / ".extracted").is_file():
+        return str(target)
+    root.mkdir(parents=True, exist_ok=True)
+    tmp = tempfile.mkdtemp(dir=root, prefix=".extract-")
+    extract(str(fmu_path), unzipdir=tmp)
+    (Path(tmp) / ".extracted").write_text(str(fmu_path))
+    try:
+        os.replace(tmp, target)
+    except OSError:  # another process got there first
+        shutil.rmtree(tmp, ignore_errors=True)
+    return str(target)
 
 
 class _Unit:
@@ -299,7 +328,7 @@ class _Unit:
         self.info = info
         self.vars = info.variables
         self.last_message = ""
-        self.unzipdir = extract(str(info.spec.path))
+        self.unzipdir = extract_cached(info.spec.path, extract)
 
         def logger(env, instance, status, category, message):
             text = message.decode("utf-8", "replace") if message else ""
@@ -385,6 +414,7 @@ def run_system(desc: SystemDescription, progress: bool = True, infos: dict | Non
     exchanged = list(dict.fromkeys(exchanged))
     result = CosimResult(columns={"time": []}, log=log)
     wall0 = _time.perf_counter()
+    step0 = None
     try:
         # instantiate and initialize, in description order
         for spec in desc.fmus:
@@ -423,6 +453,8 @@ def run_system(desc: SystemDescription, progress: bool = True, infos: dict | Non
         for u in units:
             values.update(u.get_values(u.outputs))
         _record(result, t0, values, record)
+        result.init_s = _time.perf_counter() - wall0
+        step0 = _time.perf_counter()
         bar = None
         if progress:
             try:
@@ -459,7 +491,10 @@ def run_system(desc: SystemDescription, progress: bool = True, infos: dict | Non
                     u.slave.freeInstance()
                 except Exception:  # noqa: BLE001
                     pass
-        result.wall_s = _time.perf_counter() - wall0
+        if step0 is None:
+            result.init_s = _time.perf_counter() - wall0
+        else:
+            result.wall_s = _time.perf_counter() - step0
         result.simulated_s = result.columns["time"][-1] - t0 if result.columns["time"] else 0.0
     return result
 
@@ -600,7 +635,7 @@ def gait_summary(result: CosimResult, body_mass: float, gait="Gait", knee="Knee"
     lat = _col(result, f"{knee}.contact.lateral.force")
     flex = _col(result, f"{gait}.knee.flexion")
     stance = _col(result, f"{gait}.gait.in_stance")
-    out = {"simulated_s": float(result.simulated_s), "wall_s": float(result.wall_s),
+    out = {"simulated_s": float(result.simulated_s), "wall_s": float(result.wall_s), "init_s": float(result.init_s),
            "real_time_factor": float(result.real_time_factor), "steps": int(result.steps),
            "discarded_steps": int(result.discarded_steps), "iterations": int(result.iterations),
            "completed": bool(result.completed), "message": result.message, "body_mass": body_mass}
@@ -720,7 +755,8 @@ def _summary_md(s: dict) -> str:
               "", "Numbers are reported side by side, not tuned to the literature.", "",
               "| run | value |", "|---|---|",
               f"| simulated | {f(s.get('simulated_s'), '{:.4f}')} s |",
-              f"| wall clock | {f(s.get('wall_s'), '{:.2f}')} s |",
+              f"| wall clock, stepping | {f(s.get('wall_s'), '{:.2f}')} s |",
+              f"| wall clock, instantiate + initialize (first run compiles the kernels) | {f(s.get('init_s'), '{:.2f}')} s |",
               f"| real-time factor (simulated / wall) | {f(s.get('real_time_factor'), '{:.3f}')} |",
               f"| communication steps | {s.get('steps')} |",
               f"| discarded steps (retried with h/2) | {s.get('discarded_steps')} |",
