@@ -83,6 +83,9 @@ def build_parser():
     s.add_argument("--moment", type=float, nargs=3, default=(0.0, 0.0, 0.0), help="tibia load moment, N.m")
     s.add_argument("--model", default=None)
     s.set_defaults(func=cmd_solve)
+    from .studies.cli import add_study_commands
+
+    add_study_commands(sub)
     return p
 
 

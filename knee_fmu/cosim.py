@@ -36,6 +36,7 @@ import difflib
 import fnmatch
 import json
 import math
+import shutil
 import time as _time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -289,34 +290,6 @@ class CosimResult:
         return self.simulated_s / self.wall_s if self.wall_s > 0 else float("nan")
 
 
-def extract_cached(fmu_path, extract):
-    """Extract an FMU once into a folder keyed by its content hash, and reuse it.
-
-    A stable folder keeps what the FMU caches on disk between runs (the knee
-    model's compiled kernels); ``KNEE_FMU_CACHE`` overrides the cache root
-    (default ``~/.cache/knee_fmu/fmus``).
-    """
-    import hashlib
-    import os
-    import shutil
-    import tempfile
-
-    digest = hashlib.sha256(Path(fmu_path).read_bytes()).hexdigest()[:20]
-    root = Path(os.environ.get("KNEE_FMU_CACHE", Path.home() / ".cache" / "knee_fmu" / "fmus"))
-    target = root / f"{Path(fmu_path).stem}-{digest}"
-    if (target / ".extracted").is_file():
-        return str(target)
-    root.mkdir(parents=True, exist_ok=True)
-    tmp = tempfile.mkdtemp(dir=root, prefix=".extract-")
-    extract(str(fmu_path), unzipdir=tmp)
-    (Path(tmp) / ".extracted").write_text(str(fmu_path))
-    try:
-        os.replace(tmp, target)
-    except OSError:  # another process got there first
-        shutil.rmtree(tmp, ignore_errors=True)
-    return str(target)
-
-
 class _Unit:
     """One FMU instance: value references, exchange lists, fmpy slave."""
 
@@ -328,7 +301,7 @@ class _Unit:
         self.info = info
         self.vars = info.variables
         self.last_message = ""
-        self.unzipdir = extract_cached(info.spec.path, extract)
+        self.unzipdir = extract(str(info.spec.path))    # removed again when the instance is freed
 
         def logger(env, instance, status, category, message):
             text = message.decode("utf-8", "replace") if message else ""
@@ -489,6 +462,7 @@ def run_system(desc: SystemDescription, progress: bool = True, infos: dict | Non
                     pass
                 try:
                     u.slave.freeInstance()
+                    shutil.rmtree(u.unzipdir, ignore_errors=True)
                 except Exception:  # noqa: BLE001
                     pass
         if step0 is None:

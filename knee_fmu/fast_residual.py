@@ -12,15 +12,23 @@ Units and frames as in :mod:`knee_fmu.kinematics` (femur frame, m, rad, N).
 from __future__ import annotations
 
 import cmath
+import functools
 
+import numba
 import numpy as np
-from numba import njit
+
+# Compiled kernels are cached on disk next to this file, except inside an FMU
+# (a renamed copy of the package in its resources): kernels loaded from the disk
+# cache into a pythonfmu-embedded interpreter corrupted the heap at interpreter
+# exit (seen in the co-simulation tests), so there they are compiled at load.
+_IN_FMU = __package__ != "knee_fmu"
+njit = functools.partial(numba.njit, cache=not _IN_FMU)
 
 COMPLEX_STEP = 1e-20
 FREE = np.arange(1, 7)
 
 
-@njit(cache=True)
+@njit
 def _rotation(flex, add, rot):
     """R = Rz(-flex) Rx(add) Ry(rot) and the angular-rate columns E (3,3) each, complex."""
     cz, sz = cmath.cos(-flex), cmath.sin(-flex)
@@ -42,43 +50,43 @@ def _rotation(flex, add, rot):
     return R, E
 
 
-@njit(cache=True)
+@njit
 def _tadd(a, b):
     return (a[0] + b[0], a[1] + b[1], a[2] + b[2])
 
 
-@njit(cache=True)
+@njit
 def _tsub(a, b):
     return (a[0] - b[0], a[1] - b[1], a[2] - b[2])
 
 
-@njit(cache=True)
+@njit
 def _tscale(a, k):
     return (a[0] * k, a[1] * k, a[2] * k)
 
 
-@njit(cache=True)
+@njit
 def _tdot(a, b):
     return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 
 
-@njit(cache=True)
+@njit
 def _tcross(a, b):
     return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
 
 
-@njit(cache=True)
+@njit
 def _tnorm(a):
     return cmath.sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2])
 
 
-@njit(cache=True)
+@njit
 def _acos(x):
     re = min(max(x.real, -1.0), 1.0)
     return cmath.acos(complex(re, x.imag))
 
 
-@njit(cache=True)
+@njit
 def _generalized(q, quad_force, load_f, load_m, knee_centre, face_centre, face_area, face_comp, active,
                  plane_normal, plane_offset, k_cart, lig_ob, lig_o, lig_ib, lig_i, lig_k, lig_l0, lig_et,
                  lig_wrap, wrap_c, wrap_r, pat_c, pat_r, pat_ratio, pat_lat, quad_p, quad_f,
@@ -254,7 +262,7 @@ def _generalized(q, quad_force, load_f, load_m, knee_centre, face_centre, face_a
     return Q
 
 
-@njit(cache=True)
+@njit
 def _active_faces(q, knee_centre, face_centre, n_medial, plane_normal, plane_offset):
     """Faces whose centre lies below its plateau plane at the real pose q."""
     R, _ = _rotation(q[0] + 0j, q[1] + 0j, q[2] + 0j)
@@ -274,7 +282,7 @@ def _active_faces(q, knee_centre, face_centre, n_medial, plane_normal, plane_off
     return out[:count]
 
 
-@njit(cache=True)
+@njit
 def _residual_jacobian(q, quad_force, load_f, load_m, want_jacobian, knee_centre, face_centre, face_area, face_comp,
                        n_medial, plane_normal, plane_offset, k_cart, lig_ob, lig_o, lig_ib, lig_i, lig_k, lig_l0, lig_et,
                        lig_wrap, wrap_c, wrap_r, pat_c, pat_r, pat_ratio, pat_lat, quad_p, quad_f):
@@ -302,7 +310,7 @@ def _residual_jacobian(q, quad_force, load_f, load_m, want_jacobian, knee_centre
     return residual, jac
 
 
-@njit(cache=True)
+@njit
 def _element_results(q, quad_force, knee_centre, face_centre, face_area, face_comp, n_medial, plane_normal,
                      plane_offset, k_cart, lig_ob, lig_o, lig_ib, lig_i, lig_k, lig_l0, lig_et, lig_wrap, wrap_c,
                      wrap_r, pat_c, pat_r, pat_ratio, pat_lat, quad_p, quad_f):

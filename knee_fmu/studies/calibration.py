@@ -59,8 +59,12 @@ TABLE1_STIFFNESS_RANGE = {
 # ---------------------------------------------------------------------------
 # objective
 
-def row_residuals(rows):
-    """Distance outside each literature range / range width (0 inside; FAIL_RESIDUAL if not converged)."""
+def row_residuals(rows, margin=0.0):
+    """Distance outside each literature range / range width (0 inside; FAIL_RESIDUAL if not converged).
+
+    ``margin`` (fraction of the width) shrinks each range at both ends, so that rows are pulled a
+    little inside rather than onto the edge.
+    """
     out = []
     for r in rows:
         v, lo, hi = r["model"], r["lit_min"], r["lit_max"]
@@ -68,6 +72,7 @@ def row_residuals(rows):
             out.append(FAIL_RESIDUAL)
             continue
         width = max(hi - lo, 1e-9)
+        lo, hi = lo + margin * width, hi - margin * width
         out.append(max(lo - v, 0.0, v - hi) / width)
     return np.array(out, float)
 
@@ -148,8 +153,9 @@ def evaluate_calibration(context, x):
 class Objective:
     """Residuals and forward-difference Jacobian; every battery goes through the runner, cached by x."""
 
-    def __init__(self, model, variables: Variables, runner: Runner, pull=PULL_WEIGHT, n_rows=None, progress=False):
+    def __init__(self, model, variables: Variables, runner: Runner, pull=PULL_WEIGHT, n_rows=None, progress=False, margin=0.0):
         self.context = {"model": model, "variables": variables}
+        self.margin = margin
         self.var = variables
         self.runner = runner
         self.pull = pull
@@ -175,7 +181,7 @@ class Objective:
         if rows is None:
             d = np.full(self.n_rows, FAIL_RESIDUAL)
         else:
-            d = row_residuals(rows)
+            d = row_residuals(rows, self.margin)
             self.n_rows = self.n_rows or len(d)
         return np.concatenate([d, self.pull * (np.asarray(x) - self.var.nominal) / self.var.scale])
 
@@ -212,7 +218,7 @@ def default_calibrated_path():
 
 
 def run_calibration(model=None, out="calibration_out", model_out=None, bundles=None, fit_stiffness=False, bounds="table1",
-                    pull=PULL_WEIGHT, max_nfev=25, plan: ExecutionPlan | None = None, progress=True, runner: Runner | None = None):
+                    pull=PULL_WEIGHT, max_nfev=25, margin=0.0, plan: ExecutionPlan | None = None, progress=True, runner: Runner | None = None):
     """Fit slack lengths (and optionally stiffness) so that the battery falls inside the literature ranges.
 
     Args:
@@ -235,6 +241,8 @@ def run_calibration(model=None, out="calibration_out", model_out=None, bundles=N
         raise StudyError(f"--max-nfev = {max_nfev!r}: must be an integer >= 1")
     if not (pull >= 0):
         raise StudyError(f"--pull = {pull!r}: must be >= 0")
+    if not (0.0 <= margin < 0.5):
+        raise StudyError(f"--margin = {margin!r}: must be in [0, 0.5)")
     model = load_model() if model is None else model
     bundles = list(model.reference_strain) if bundles is None else list(bundles)
     var = Variables(model, bundles, bundles if fit_stiffness else (), bounds=bounds)
@@ -248,8 +256,10 @@ def run_calibration(model=None, out="calibration_out", model_out=None, bundles=N
     runner = runner or Runner(plan)
     try:
         runner.open()
+        obj = Objective(model, var, runner, pull=pull, progress=False, margin=margin)
+        runner.prepare(obj.context)             # workers start while the nominal battery runs here
         before = run_battery(model)
-        obj = Objective(model, var, runner, pull=pull, n_rows=len(before.rows), progress=False)
+        obj.n_rows = len(before.rows)
         cost_nominal = 0.5 * float(np.sum(obj.residuals_of(x_nominal, before.rows) ** 2))
         cost_start = obj.cost(x0)
         bar = _bar(max_nfev, progress)
@@ -277,7 +287,7 @@ def run_calibration(model=None, out="calibration_out", model_out=None, bundles=N
     slack, stiff = var.overrides(x_fit)
     rows_before = sum(r["inside"] for r in before.rows)
     # the written file is what counts: reload it and run its battery
-    provisional = {"objective": _objective_text(pull), "cost_nominal": cost_nominal, "cost_start": cost_start,
+    provisional = {"objective": _objective_text(pull, margin), "cost_nominal": cost_nominal, "cost_start": cost_start,
                    "cost_fit": cost_fit, "rows_inside_before": int(rows_before), "optimizer": res.message,
                    "nfev": int(res.nfev), "njev": int(res.njev or 0), "batteries": obj.batteries}
     text = calibrated_model_text(Path(model.source).read_text(), slack, stiff,
@@ -308,9 +318,9 @@ def run_calibration(model=None, out="calibration_out", model_out=None, bundles=N
         fitted[name] = entry
     doc = {"rows_inside_before": int(rows_before), "rows_inside_after": int(rows_after), "rows_total": len(before.rows),
            "fitted": fitted, "slack_length": slack, "stiffness": stiff,
-           "objective": _objective_text(pull), "cost_nominal": cost_nominal, "cost_start": cost_start, "cost_fitted": cost_fit,
+           "objective": _objective_text(pull, margin), "cost_nominal": cost_nominal, "cost_start": cost_start, "cost_fitted": cost_fit,
            "cost_fitted_file": 0.5 * float(np.sum(obj.residuals_of(x_fit, after.rows) ** 2)),
-           "start_clipped_to_bounds": start_clipped, "bounds": bounds, "pull": pull, "max_nfev": int(max_nfev),
+           "start_clipped_to_bounds": start_clipped, "bounds": bounds, "pull": pull, "margin": margin, "max_nfev": int(max_nfev),
            "optimizer": {"status": int(res.status), "message": res.message, "nfev": int(res.nfev), "njev": int(res.njev or 0),
                          "success": bool(res.success)},
            "batteries": obj.batteries, "wall_s": wall, "execution": plan.describe(), "model_in": model.source,
@@ -332,8 +342,9 @@ def _bar(total, enabled):
     return tqdm(total=total, desc="calibration (objective evaluations)", unit="eval", file=sys.stderr, disable=not enabled)
 
 
-def _objective_text(pull):
-    return (f"least squares: sum over battery rows of (distance outside the literature range / range width)^2 "
+def _objective_text(pull, margin=0.0):
+    inner = f" shrunk by {margin:g} of its width at each end" if margin else ""
+    return (f"least squares: sum over battery rows of (distance outside the literature range{inner} / range width)^2 "
             f"(a row that does not converge counts {FAIL_RESIDUAL:g}), plus sum of ({pull:g} * (x - nominal) / scale)^2 "
             f"with scale {100 * PULL_SCALE_STRAIN:g}% strain for reference strains, {PULL_SCALE_STIFFNESS:g} N/strain for stiffness")
 

@@ -80,7 +80,7 @@ def cmd_calibrate(args):
     plan = plan_execution(args.scheduler, args.workers)
     model = _model(args)
     doc = run_calibration(model, out=args.out, model_out=args.model_out, bundles=_csv(args.bundles) if args.bundles else None,
-                          fit_stiffness=args.fit_stiffness, bounds=args.bounds, pull=args.pull, max_nfev=args.max_nfev,
+                          fit_stiffness=args.fit_stiffness, bounds=args.bounds, pull=args.pull, max_nfev=args.max_nfev, margin=args.margin,
                           plan=plan, progress=not args.no_progress)
     print(f"rows inside the literature ranges: {doc['rows_inside_before']} before, {doc['rows_inside_after']} after "
           f"(of {doc['rows_total']}); cost {doc['cost_nominal']:.4g} -> {doc['cost_fitted_file']:.4g}; "
@@ -125,6 +125,8 @@ def add_study_commands(subparsers):
     ca.add_argument("--bounds", choices=("table1", "strain"), default="table1",
                     help="table1: +/-10%% reference strain intersected with Table 1 slack ranges where compatible; strain: +/-10%% only")
     ca.add_argument("--pull", type=float, default=0.05, help="weight of the pull towards nominal values (per 1%% strain)")
+    ca.add_argument("--margin", type=float, default=0.0, help="shrink each literature range by this fraction of its width "
+                                                              "at both ends in the objective (default 0)")
     ca.add_argument("--max-nfev", type=int, default=25, help="objective evaluations budget for least_squares")
     _add_execution(ca)
     ca.set_defaults(func=cmd_calibrate)

@@ -240,6 +240,10 @@ def _pool_call(task, sample_id, params):
     return run_one(task, _WORKER_CONTEXT["context"], sample_id, params)
 
 
+def _pool_ping():
+    return os.getpid()
+
+
 def _dask_call(task, context, sample_id, params):
     return run_one(task, context, sample_id, params)
 
@@ -338,9 +342,17 @@ class Runner:
             bar.close()
         return {i: store.rows[i] for i in sorted(set(ids)) if i in store.rows}, len(todo)
 
-    def _run_pool(self, task, context, todo, finish):
+    def prepare(self, context):
+        """Start the worker processes for ``context`` now (they import and load while this process works)."""
+        if self.plan.mode == "processes":
+            self._ensure_pool(context)
+            for _ in range(self.plan.workers):
+                self._pool.submit(_pool_ping)
+        return self
+
+    def _ensure_pool(self, context):
         import multiprocessing as mp
-        from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+        from concurrent.futures import ProcessPoolExecutor
 
         if self._pool is None or self._pool_context is not context:
             if self._pool is not None:
@@ -349,6 +361,11 @@ class Runner:
             self._pool = ProcessPoolExecutor(max_workers=self.plan.workers, mp_context=mp.get_context("spawn"),
                                              initializer=_pool_init, initargs=(context,))
             self._pool_context = context
+
+    def _run_pool(self, task, context, todo, finish):
+        from concurrent.futures import FIRST_COMPLETED, wait
+
+        self._ensure_pool(context)
         pending = {self._pool.submit(_pool_call, task, i, p) for i, p in todo}
         try:
             while pending:

@@ -298,6 +298,8 @@ def run_monte_carlo(model=None, n=36, seed=1, out="mc_out", plan: ExecutionPlan 
     runner = runner or Runner(plan)
     try:
         runner.open()                           # an unreachable scheduler fails here, before any work
+        context = {"model": model, "parameters": parameters, "curves": True}
+        runner.prepare(context)                 # workers start while the nominal battery runs here
         nominal_battery = run_battery(model)
         info = outcome_info(nominal_battery.rows)
         outcomes = check_outcomes(info, outcomes)
@@ -306,7 +308,6 @@ def run_monte_carlo(model=None, n=36, seed=1, out="mc_out", plan: ExecutionPlan 
         header = {"study": "montecarlo", "seed": seed, "sd_stiffness": sd_stiffness, "sd_slack_length": sd_slack,
                   "parameters": parameters, "model_fingerprint": model_fingerprint(model)}
         samples = [(i, X[i].tolist()) for i in range(n)]
-        context = {"model": model, "parameters": parameters, "curves": True}
         with SampleStore(out / "mc_samples.jsonl", header) as store:
             _check_stored_params(store, samples)
             rows, computed = runner.run(evaluate_battery, context, samples, store, desc=f"Monte Carlo ({plan.describe()})",

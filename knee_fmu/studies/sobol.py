@@ -219,12 +219,13 @@ def run_sobol(model=None, out="sobol_out", base_n=DEFAULT_BASE_N, seed=1, parame
     runner = runner or Runner(plan)
     try:
         runner.open()
+        context = {"model": model, "parameters": parameters, "curves": False}
+        runner.prepare(context)
         nominal = run_battery(model)
         info = outcome_info(nominal.rows)
         outcomes = check_outcomes(info, outcomes)
         header = {"study": "sobol", "seed": int(seed), "base_n": base_n, "parameters": parameters, "sd_stiffness": sd_stiffness,
                   "sd_slack_length": sd_slack, "model_fingerprint": model_fingerprint(model)}
-        context = {"model": model, "parameters": parameters, "curves": False}
         with SampleStore(out / "sobol_samples.jsonl", header) as store:
             idx, X, Y, rows = run_saltelli(problem, evaluate_battery, context, outcomes, store, runner, base_n, seed,
                                            transform=lambda X: clip_physical(model, parameters, X)[0],

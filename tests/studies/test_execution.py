@@ -47,7 +47,7 @@ def test_failure_is_recorded_serial_and_pool(tmp_path):
         assert rows[3]["status"] == "failed"
         assert "RuntimeError: forced failure at x = 3.0" in rows[3]["error"]
         assert all(rows[i]["status"] == "ok" for i in (0, 1, 2, 4, 5))
-    assert [rows_s[i]["outcomes"]["y"] for i in rows_s] == [rows_p[i]["outcomes"]["y"] for i in rows_p]
+    assert [rows_s[i]["outcomes"].get("y") for i in rows_s] == [rows_p[i]["outcomes"].get("y") for i in rows_p]
     # the pool really ran elsewhere
     assert {rows_p[i]["outcomes"]["pid"] for i in (0, 1, 2, 4, 5)}.isdisjoint({rows_s[0]["outcomes"]["pid"]})
     # failed rows are on disk too

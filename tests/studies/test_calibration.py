@@ -1,0 +1,70 @@
+"""Calibration: the objective improves on a perturbed model, the fit respects its bounds, the file reloads."""
+
+import json
+
+import numpy as np
+import pytest
+
+from knee_fmu import load_model
+from knee_fmu.studies.calibration import TABLE1_SLACK_RANGE, Variables, calibrated_model_text, row_residuals, run_calibration
+from knee_fmu.studies.execution import StudyError, plan_execution
+
+BUNDLES = ["aACL", "pACL"]
+
+
+def test_row_residuals():
+    rows = [{"model": 5.0, "lit_min": 1.0, "lit_max": 9.0}, {"model": 11.0, "lit_min": 1.0, "lit_max": 9.0},
+            {"model": 0.0, "lit_min": 1.0, "lit_max": 3.0}, {"model": None, "lit_min": 1.0, "lit_max": 3.0}]
+    assert row_residuals(rows) == pytest.approx([0.0, 0.25, 0.5, 1.0])
+    assert row_residuals(rows, margin=0.25)[:2] == pytest.approx([0.0, 0.5])     # range shrunk to 3-7
+
+
+def test_bounds(model):
+    var = Variables(model, ["aPCL", "LCL", "aACL", "CAPa"], bounds="table1")
+    lo, hi = dict(zip(var.names, var.lower)), dict(zip(var.names, var.upper))
+    # PCL: Table 1's 29.5-32 mm overlaps the +/-10% strain window, so it narrows it
+    slack_lo, slack_hi = TABLE1_SLACK_RANGE["aPCL"]
+    l_ref = var.l_ref[model.ligament_index("aPCL")]
+    assert hi["aPCL.reference_strain"] == pytest.approx(min(0.10, l_ref / slack_lo - 1))
+    assert lo["aPCL.reference_strain"] == pytest.approx(max(-0.10, l_ref / slack_hi - 1))
+    # the others keep the strain window; a conflict with Table 1 is said
+    assert (lo["CAPa.reference_strain"], hi["CAPa.reference_strain"]) == (-0.10, 0.10)
+    assert "is not used" in var.bound_source["LCL.reference_strain"]
+    with pytest.raises(StudyError, match="unknown bundle"):
+        Variables(model, ["ACL"])
+
+
+def test_calibrated_model_text(model):
+    text = open(model.source).read()
+    new = calibrated_model_text(text, {"aACL": 0.0271}, {"LCL": 3000.0}, ["# provenance"])
+    assert new.startswith("# provenance\n")
+    assert "slack_length = 0.027100000   # calibrated (was reference_strain" in new
+    assert "stiffness = 3000.0   # calibrated (was 2700.0)" in new
+    def n_ref(t):
+        return sum(line.startswith("reference_strain =") for line in t.splitlines())
+
+    assert n_ref(new) == n_ref(text) - 1
+    with pytest.raises(ValueError, match="not found"):
+        calibrated_model_text(text, {"XYZ": 0.03}, {})
+
+
+def test_calibration_improves_a_perturbed_model(model, tmp_path):
+    # a stiffer ACL: both bundles 3% strain tighter than the file says
+    var = Variables(model, BUNDLES)
+    slack, _ = var.overrides(var.strain_nominal + 0.03)
+    perturbed = model.with_overrides(slack_length=slack)
+    out_model = tmp_path / "calibrated.toml"
+    doc = run_calibration(perturbed, out=tmp_path, model_out=out_model, bundles=BUNDLES, max_nfev=3,
+                          plan=plan_execution("serial"), progress=False)
+    assert doc["cost_fitted"] < doc["cost_start"]
+    for name, e in doc["fitted"].items():
+        assert e["lower"] - 1e-12 <= e["fitted"] <= e["upper"] + 1e-12, name
+    disk = json.loads((tmp_path / "calibration.json").read_text())
+    assert {"rows_inside_before", "rows_inside_after", "fitted"} <= set(disk)
+    reloaded = load_model(out_model)
+    for b in BUNDLES:
+        assert reloaded.ligament_slack_length[reloaded.ligament_index(b)] == pytest.approx(doc["slack_length"][b], abs=1e-9)
+    text = out_model.read_text()
+    assert "# CALIBRATED" in text and f"rows inside after: {doc['rows_inside_after']} of" in text
+    assert "Objective: least squares" in text
+    assert np.isfinite(doc["cost_fitted_file"])
