@@ -20,8 +20,12 @@ def _median(fn, repeat):
     return statistics.median(times)
 
 
-def run_benchmarks(model, repeat=20, battery_repeat=3, include_fmu=False):
-    """Medians (s): residual+Jacobian, warm equilibrium, stiffness simulation, battery."""
+def run_benchmarks(model, repeat=20, battery_repeat=3, include_fmu=True, fmu_path=None):
+    """Medians (s): residual+Jacobian, warm equilibrium, stiffness simulation, battery.
+
+    With ``include_fmu`` also the KneeModel.fmu medians (``fmu_do_step`` with its
+    setReal/getReal calls, ``fmu_get_set_state``): ``fmu_path`` or a fresh build.
+    """
     flexion = np.radians(30.0)
     base = solve_equilibrium(model, flexion)
     near = base.q.copy()
@@ -34,10 +38,7 @@ def run_benchmarks(model, repeat=20, battery_repeat=3, include_fmu=False):
         "mesh_faces": model.n_faces,
     }
     if include_fmu:
-        try:
-            from .fmu.bench_fmu import benchmark_fmu
-        except ImportError as exc:  # the FMU benchmark needs fmpy and pythonfmu
-            out["fmu_error"] = str(exc)
-        else:
-            out.update(benchmark_fmu())
+        from .fmu.bench_fmu import bench_fmu
+
+        out.update(bench_fmu(fmu_path, n_steps=max(300, 15 * repeat)))
     return out

@@ -40,12 +40,12 @@ def cmd_bench(args):
     from .bench import run_benchmarks
 
     model = load_model(args.model)
-    result = run_benchmarks(model, repeat=args.repeat, include_fmu=args.fmu)
+    result = run_benchmarks(model, repeat=args.repeat, include_fmu=not args.no_fmu, fmu_path=args.fmu)
     if args.json:
         print(json.dumps(result))
     else:
         for k, v in result.items():
-            print(f"{k:24s} {v * 1e3:10.3f} ms" if isinstance(v, float) else f"{k:24s} {v}")
+            print(f"{k:24s} {v * 1e6:12.1f} us" if isinstance(v, float) else f"{k:24s} {v}")
     return 0
 
 
@@ -73,7 +73,8 @@ def build_parser():
     b = sub.add_parser("bench", help="benchmark medians")
     b.add_argument("--json", action="store_true", help="print one JSON object of medians in seconds")
     b.add_argument("--repeat", type=int, default=20)
-    b.add_argument("--fmu", action="store_true", help="also benchmark the built KneeModel.fmu")
+    b.add_argument("--fmu", default=None, help="KneeModel.fmu to benchmark (default: build one into a temp folder)")
+    b.add_argument("--no-fmu", action="store_true", help="skip the FMU benchmarks")
     b.add_argument("--model", default=None)
     b.set_defaults(func=cmd_bench)
     s = sub.add_parser("solve", help="one equilibrium; prints coordinates and forces as JSON")
