@@ -101,6 +101,11 @@ def residual_and_jacobian(model, q, quadriceps_force, load=NO_LOAD):
     The compiled kernel in :mod:`knee_fmu.fast_residual`; it agrees with
     :func:`reference_residual_and_jacobian` to round-off.
     """
+    return _evaluate(model, q, quadriceps_force, load)[:2]
+
+
+def _evaluate(model, q, quadriceps_force, load):
+    """Residual, Jacobian and the element results at q (kept for the result object)."""
     return fast_residual.residual_and_jacobian(model, q, quadriceps_force, load.force, load.moment)
 
 
@@ -227,12 +232,12 @@ def _levenberg_marquardt_step(model, q, r, jac, m0, quadriceps_force, load):
 
 def _newton(model, q, quadriceps_force, load, tol, mtol, max_iter):
     q = q.copy()
-    r, jac = residual_and_jacobian(model, q, quadriceps_force, load)
+    r, jac, rec = _evaluate(model, q, quadriceps_force, load)
     for it in range(max_iter + 1):
         if not (np.all(np.isfinite(r)) and np.all(np.isfinite(jac))):
-            return q, r, it, Status.NON_FINITE
+            return q, r, it, Status.NON_FINITE, rec
         if _converged(r, tol, mtol):
-            return q, r, it, Status.CONVERGED
+            return q, r, it, Status.CONVERGED, rec
         if it == max_iter:
             break
         try:
@@ -245,18 +250,18 @@ def _newton(model, q, quadriceps_force, load, tol, mtol, max_iter):
         # the full step usually succeeds: evaluate it with its Jacobian so that it is reused
         trial = q.copy()
         trial[FREE] += dx
-        r_trial, jac_trial = residual_and_jacobian(model, trial, quadriceps_force, load)
+        r_trial, jac_trial, rec_trial = _evaluate(model, trial, quadriceps_force, load)
         if np.all(np.isfinite(r_trial)) and _merit(r_trial) < (1.0 - 1e-4) * m0:
-            q, r, jac = trial, r_trial, jac_trial
+            q, r, jac, rec = trial, r_trial, jac_trial, rec_trial
             continue
         trial = _line_search(model, q, 0.5 * dx, m0, quadriceps_force, load)
         if trial is None:
             trial = _levenberg_marquardt_step(model, q, r, jac, m0, quadriceps_force, load)
         if trial is None:
-            return q, r, it, Status.LINE_SEARCH_FAILED
+            return q, r, it, Status.LINE_SEARCH_FAILED, rec
         q = trial
-        r, jac = residual_and_jacobian(model, q, quadriceps_force, load)
-    return q, r, max_iter, Status.MAX_ITERATIONS
+        r, jac, rec = _evaluate(model, q, quadriceps_force, load)
+    return q, r, max_iter, Status.MAX_ITERATIONS, rec
 
 
 def validate_inputs(model, flexion, quadriceps_force, load):
@@ -298,7 +303,7 @@ def solve_equilibrium(model, flexion, quadriceps_force=None, load=None, warm_sta
         q0 = _initial_guess(model, 0.0)
         for angle in np.linspace(0.0, flexion, int(np.ceil(abs(flexion) / np.radians(5.0))) + 1)[:-1]:
             q0[0] = angle
-            q0, r, _, status = _newton(model, q0, model.quadriceps_tone, NO_LOAD, tolerance, moment_tolerance, max_iterations)
+            q0, r, _, status, _ = _newton(model, q0, model.quadriceps_tone, NO_LOAD, tolerance, moment_tolerance, max_iterations)
             if status != Status.CONVERGED:
                 raise EquilibriumError(f"unloaded equilibrium did not converge at flexion {np.degrees(angle):.2f} deg "
                                        f"while walking to {np.degrees(flexion):.2f} deg: {MESSAGES[status]}",
@@ -308,7 +313,7 @@ def solve_equilibrium(model, flexion, quadriceps_force=None, load=None, warm_sta
         if q0.shape != (N_COORD,) or not np.all(np.isfinite(q0)):
             raise ValueError(f"warm_start = {warm_start!r}: must be 7 finite coordinates")
     q0[0] = flexion
-    q, r, it, status = _newton(model, q0, quadriceps_force, load, tolerance, moment_tolerance, max_iterations)
+    q, r, it, status, rec = _newton(model, q0, quadriceps_force, load, tolerance, moment_tolerance, max_iterations)
     total_it = it
     if status != Status.CONVERGED:
         # load continuation from the start point: ramp load and vastii force in steps
@@ -318,7 +323,7 @@ def solve_equilibrium(model, flexion, quadriceps_force=None, load=None, warm_sta
             for k in range(1, n_steps + 1):
                 f = k / n_steps
                 quad_k = base_quad + f * (quadriceps_force - base_quad)
-                qc, r, it, status = _newton(model, qc, quad_k, load.scaled(f), tolerance, moment_tolerance, max_iterations)
+                qc, r, it, status, rec = _newton(model, qc, quad_k, load.scaled(f), tolerance, moment_tolerance, max_iterations)
                 total_it += it
                 if status != Status.CONVERGED:
                     ok = False
@@ -333,11 +338,12 @@ def solve_equilibrium(model, flexion, quadriceps_force=None, load=None, warm_sta
                 f"{MESSAGES[status]}; residual {np.abs(r).max():.3g} "
                 f"(free coordinates {dict(zip(COORDINATES[1:], np.round(q[1:], 6).tolist()))})",
                 residual=r, last_iterate=qc, status=status)
-    return _result(model, q, quadriceps_force, load, total_it, r)
+    return _result(model, q, quadriceps_force, load, total_it, r, rec)
 
 
-def _result(model, q, quadriceps_force, load, iterations, r):
-    lig, con, misc = fast_residual.element_results(model, q, quadriceps_force)
+def _result(model, q, quadriceps_force, load, iterations, r, record=None):
+    """The result object from the element results recorded at q (computed here if not given)."""
+    lig, con, misc = record if record is not None else fast_residual.element_results(model, q, quadriceps_force)
     R = rotation_zxy(-q[0], q[1], q[2])
     force_F, moment_F = misc[0:3], misc[3:6]        # knee structures on the tibia, femur frame
     pt = extensor.patellar_tendon_indices(model)

@@ -291,10 +291,12 @@ def _residual_jacobian(q, quad_force, load_f, load_m, want_jacobian, knee_centre
     jac = np.zeros((6, 6))
     qc = q.astype(np.complex128)
     no_lig, no_contact, no_misc = np.empty((0, 5)), np.empty((0, 7)), np.empty(0)
+    # the real evaluation also records the element results at q
+    out_lig, out_contact, out_misc = np.zeros((lig_k.shape[0], 5)), np.zeros((2, 7)), np.zeros(13)
     Q = _generalized(qc, quad_force, load_f, load_m, knee_centre, face_centre, face_area, face_comp, active,
                      plane_normal, plane_offset, k_cart, lig_ob, lig_o, lig_ib, lig_i, lig_k, lig_l0, lig_et,
                      lig_wrap, wrap_c, wrap_r, pat_c, pat_r, pat_ratio, pat_lat, quad_p, quad_f,
-                     False, no_lig, no_contact, no_misc)
+                     True, out_lig, out_contact, out_misc)
     for i in range(6):
         residual[i] = Q[1 + i].real
     if want_jacobian:
@@ -307,7 +309,7 @@ def _residual_jacobian(q, quad_force, load_f, load_m, want_jacobian, knee_centre
                               False, no_lig, no_contact, no_misc)
             for i in range(6):
                 jac[i, j] = Qj[1 + i].imag / COMPLEX_STEP
-    return residual, jac
+    return residual, jac, out_lig, out_contact, out_misc
 
 
 @njit
@@ -352,6 +354,9 @@ def _packed(model):
 
 
 def residual_and_jacobian(model, q, quadriceps_force, load_force, load_moment, jacobian=True):
-    """Residual (6,) over the free coordinates (N, N.m) and, if asked, its exact Jacobian (6,6)."""
-    return _residual_jacobian(np.asarray(q, float), float(quadriceps_force), np.asarray(load_force, float),
-                              np.asarray(load_moment, float), jacobian, *_packed(model))
+    """Residual (6,) over the free coordinates (N, N.m), its exact Jacobian (6,6) if asked (else zeros),
+    and the element results at q (the record buffers of ``_generalized``: ligaments, contact, misc)."""
+    r, jac, lig, con, misc = _residual_jacobian(np.asarray(q, float), float(quadriceps_force),
+                                                np.asarray(load_force, float), np.asarray(load_moment, float),
+                                                jacobian, *_packed(model))
+    return r, jac, (lig, con, misc)

@@ -15,6 +15,7 @@ the equilibrium solver can differentiate the residual by the complex step.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -51,7 +52,14 @@ def rot_z(a):
 
 
 def rotation_zxy(z, x, y):
-    """R = Rz(z) Rx(x) Ry(y) (body-fixed Z-X-Y), batched."""
+    """R = Rz(z) Rx(x) Ry(y) (body-fixed Z-X-Y), batched; a plain (3,3) array for real scalars."""
+    if all(isinstance(a, (float, int, np.floating)) for a in (z, x, y)):
+        cz, sz, cx, sx, cy, sy = math.cos(z), math.sin(z), math.cos(x), math.sin(x), math.cos(y), math.sin(y)
+        return np.array([
+            [cz * cy - sz * sx * sy, -sz * cx, cz * sy + sz * sx * cy],
+            [sz * cy + cz * sx * sy, cz * cx, sz * sy - cz * sx * cy],
+            [-cx * sy, sx, cx * cy],
+        ])
     return rot_z(z) @ rot_x(x) @ rot_y(y)
 
 

@@ -8,17 +8,17 @@ from __future__ import annotations
 
 import numpy as np
 
-from .kinematics import euler_zxy, kinematics, rotation_zxy
+from .kinematics import euler_zxy, rotation_zxy
 
 GRAVITY = 9.81
 
 
 def tibia_pose_in_ground(model, q, femur_position, femur_rotation_zxy):
     """Tibia origin (3,) m and Z-X-Y angles (3,) rad in the host's ground frame."""
-    R_GF = rotation_zxy(*[np.float64(a) for a in femur_rotation_zxy])
-    kin = kinematics(model, np.asarray(q, float))
-    p = np.asarray(femur_position, float) + R_GF @ kin.p_FT[0]
-    return p, np.array(euler_zxy(R_GF @ kin.R_FT[0]))
+    R_GF = rotation_zxy(*[float(a) for a in femur_rotation_zxy])
+    R_FT = rotation_zxy(-float(q[0]), float(q[1]), float(q[2]))     # Rz(-flexion) Rx(adduction) Ry(rotation)
+    p = np.asarray(femur_position, float) + R_GF @ (model.knee_centre + np.asarray(q[3:6], float))
+    return p, np.array(euler_zxy(R_GF @ R_FT))
 
 
 def fmu_outputs(model, result, femur_position=(0.0, 0.0, 0.0), femur_rotation_zxy=(0.0, 0.0, 0.0)):
@@ -44,7 +44,7 @@ def fmu_outputs(model, result, femur_position=(0.0, 0.0, 0.0), femur_rotation_zx
     for side, c in result.contact.items():
         out[f"contact.{side}.force"] = c.force
         out[f"contact.{side}.force_bw"] = c.force / bw
-        cop = np.nan_to_num(c.cop, nan=0.0)   # no contact: report the origin
+        cop = c.cop if c.force > 0.0 else (0.0, 0.0, 0.0)   # no contact: report the origin
         for axis, value in zip("xyz", cop):
             out[f"contact.{side}.cop.{axis}"] = value
         out[f"contact.{side}.area"] = c.area

@@ -21,7 +21,6 @@ import importlib
 import math
 from pathlib import Path
 
-import numpy as np
 from pythonfmu import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Real, String
 from pythonfmu.enums import Fmi2Status
 
@@ -82,6 +81,17 @@ OUTPUTS = (
     ("gait.reaction_residual", "N", "|knee.reaction.force + tibia.load.force| at the last exchange"),
 )
 SECONDARY_INPUTS = tuple(f"tibia.{n}" for n in limb.SECONDARY)
+INPUT_NAMES = tuple(r[0] for r in INPUTS)
+REACTION_INPUTS = tuple(f"knee.reaction.force.{a}" for a in "xyz")
+LOAD_OUTPUTS = tuple(f"tibia.load.force.{a}" for a in "xyz")
+#: output variable of each entry of limb.FAST_FIELDS
+FAST_OUTPUTS = (
+    *(f"femur.position.{a}" for a in "xyz"), *(f"femur.rotation.{a}" for a in "zxy"),
+    "knee.flexion", "quadriceps.force", *(f"tibia.load.force.{a}" for a in "xyz"),
+    *(f"tibia.load.moment.{a}" for a in "xyz"), "gait.unbalanced_flexor_moment",
+    "gait.extensor_moment", "gait.phase", *(f"gait.grf.{a}" for a in "xyz"),
+)
+assert len(FAST_OUTPUTS) == len(limb.FAST_FIELDS)
 ARM_RANGE = (0.005, 0.15)  # m, accepted knee.extensor_moment_arm
 
 
@@ -111,7 +121,9 @@ class RigidLimbGait(Fmi2Slave):
                   "right foot on the ground", Fmi2Variability.discrete)
         self._cycle = None
         self._segments = None
+        self._limb = None        # limb.LimbEvaluator of the loaded cycle and subject
         self._last_arm = 0.045   # m, last knee.extensor_moment_arm inside ARM_RANGE
+        self._real_names = {vr: var.name for vr, var in self.vars.items() if isinstance(var, Real)}
 
     @classmethod
     def variable_metadata(cls) -> dict:
@@ -175,6 +187,7 @@ class RigidLimbGait(Fmi2Slave):
         self._segments = anthropometry.leg_segments(v["body_mass"], v["height"], cycle.geometry,
                                                     cycle.reference_height, v["sex"])
         self._cycle = cycle
+        self._limb = limb.LimbEvaluator(cycle, self._segments, duration=self._duration())
 
     def exit_initialization_mode(self):
         try:
@@ -194,7 +207,9 @@ class RigidLimbGait(Fmi2Slave):
 
     def _check_inputs(self):
         v = self._v
-        for name, _, _, _ in INPUTS:
+        if math.isfinite(sum(v[n] for n in INPUT_NAMES)):   # NaN and inf propagate into the sum
+            return
+        for name in INPUT_NAMES:
             if not math.isfinite(v[name]):
                 raise ValueError(f"input {name} is not finite: {v[name]!r}")
 
@@ -211,34 +226,44 @@ class RigidLimbGait(Fmi2Slave):
                      f"{self._last_arm:.4g} m (reported once)", Fmi2Status.warning)
         return self._last_arm
 
+    # ---------------------------------------------------------------- fast variable access
+    # (pythonfmu's defaults loop over the variables with a type check and a getter call each)
+
+    def get_real(self, vrs):
+        v, names = self._v, self._real_names
+        try:
+            return [v[names[vr]] for vr in vrs]
+        except KeyError:
+            bad = next(vr for vr in vrs if vr not in names)
+            raise TypeError(f"Variable with valueReference={bad} is not of type Real!") from None
+
+    def set_real(self, vrs, values):
+        v, names = self._v, self._real_names
+        try:
+            for vr, x in zip(vrs, values):
+                v[names[vr]] = x
+        except KeyError:
+            bad = next(vr for vr in vrs if vr not in names)
+            raise TypeError(f"Variable with valueReference={bad} is not of type Real!") from None
+
     def _get_fmu_state(self):
-        state = super()._get_fmu_state()
-        state["_last_arm"] = self._last_arm     # not a variable: restored by setattr
-        return state
+        # every variable value (a flat JSON-safe dict) plus the last accepted moment arm
+        return {"variables": dict(self._v), "_last_arm": self._last_arm}
+
+    def _set_fmu_state(self, state):
+        self._v.update(state["variables"])
+        self._last_arm = float(state["_last_arm"])
 
     def _evaluate(self, t: float):
         v = self._v
         T = self._duration()
-        secondary = np.array([v[n] for n in SECONDARY_INPUTS])
-        out = limb.gait_outputs(self._cycle, self._segments, t + v["start_phase"] * T, secondary,
-                                self._moment_arm(), duration=T)
-        reaction = np.array([v[f"knee.reaction.force.{a}"] for a in "xyz"])
-        new = {"knee.flexion": out.knee_flexion, "quadriceps.force": out.quadriceps_force,
-               "gait.unbalanced_flexor_moment": out.unbalanced_flexor_moment,
-               "gait.extensor_moment": out.extensor_moment, "gait.phase": out.phase,
-               "gait.reaction_residual": float(np.linalg.norm(
-                   reaction + np.array([v[f"tibia.load.force.{a}"] for a in "xyz"])))}
-        for i, a in enumerate("xyz"):
-            new[f"femur.position.{a}"] = float(out.femur_position[i])
-            new[f"tibia.load.force.{a}"] = float(out.tibia_force[i])
-            new[f"tibia.load.moment.{a}"] = float(out.tibia_moment[i])
-            new[f"gait.grf.{a}"] = float(out.grf[i])
-        for i, a in enumerate("zxy"):
-            new[f"femur.rotation.{a}"] = float(out.femur_rotation[i])
-        if not all(math.isfinite(x) for x in new.values()):
-            raise ValueError(f"non-finite output at t = {t:.6f} s")
-        v.update(new)
-        v["gait.in_stance"] = bool(out.in_stance)
+        secondary = [v[n] for n in SECONDARY_INPUTS]
+        vec, in_stance = self._limb.evaluate(t + v["start_phase"] * T, secondary, self._moment_arm())
+        # residual of the last exchange: the knee's reaction to the load it was given
+        rx, ry, rz = (v[n] + v[m] for n, m in zip(REACTION_INPUTS, LOAD_OUTPUTS))
+        v.update(zip(FAST_OUTPUTS, vec.tolist()))
+        v["gait.reaction_residual"] = math.sqrt(rx * rx + ry * ry + rz * rz)
+        v["gait.in_stance"] = in_stance
 
     def do_step(self, current_time: float, step_size: float) -> bool:
         t_end = current_time + step_size

@@ -12,6 +12,7 @@ tibia origin = knee centre plus the knee's secondary translations, femur frame)
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -239,3 +240,163 @@ def gait_outputs(cycle: GaitCycle, segments: LegSegments, t: float,
     return GaitOutputs(pose.p_hip, zxy_angles(pose.R_femur), sample.q["knee_flexion"],
                        F_T, M_T, E, Q, unbalanced, sample.phase, sample.in_stance,
                        sample.grf, pose)
+
+
+# ---------------------------------------------------------------- fast path (the FMU's)
+
+#: layout of :meth:`LimbEvaluator.evaluate`'s vector (units as GaitOutputs)
+FAST_FIELDS = (
+    "femur_position.x", "femur_position.y", "femur_position.z",
+    "femur_rotation.z", "femur_rotation.x", "femur_rotation.y",
+    "knee_flexion", "quadriceps_force",
+    "tibia_force.x", "tibia_force.y", "tibia_force.z",
+    "tibia_moment.x", "tibia_moment.y", "tibia_moment.z",
+    "unbalanced_flexor_moment", "extensor_moment", "phase",
+    "grf.x", "grf.y", "grf.z",
+)
+_I1, _J1 = np.array([2, 0, 1]), np.array([1, 2, 0])   # vee(W) = 0.5 (W[i1, j1] - W[j1, i1])
+_C1, _C2 = _J1, _I1                                    # a x b = a[c1] b[c2] - a[c2] b[c1]
+
+
+class LimbEvaluator:
+    """:func:`gait_outputs` for one cycle, subject and duration, vectorized.
+
+    The same mechanics (central differences over t - h, t, t + h with the
+    knee's secondary coordinates held; centre of pressure placed with the
+    nominal limb) evaluated as stacked arrays: one Fourier product for the
+    four samples (three stencil instants plus the nominal limb at t), closed-form
+    Z-X-Y matrices for all chains at once, hand-written cross products.  Agrees
+    with :func:`gait_outputs` to rounding (tests/gait/test_limb.py).
+
+    evaluate(t, secondary, moment_arm) -> (vector in FAST_FIELDS order, in_stance).
+    Units: s, rad, m, N, N.m.  Raises ValueError on a bad moment arm or a
+    non-finite result, as :func:`gait_outputs`.
+    """
+
+    def __init__(self, cycle: GaitCycle, segments: LegSegments, duration: float | None = None,
+                 h: float = 1e-3):
+        from .normative import _IS_TRANSLATION  # the cycle's scaling of lengths
+
+        a0, A, B, slope, S = cycle._stack
+        scale = segments.height / cycle.reference_height
+        f = np.where(_IS_TRANSLATION, scale, 1.0)
+        self.T = cycle.duration if duration is None else float(duration)
+        self.h = float(h)
+        self._a0, self._slope = f * a0, f * slope
+        self._A, self._B = (f[:, None] * A).T.copy(), (f[:, None] * B).T.copy()   # (K, channels)
+        self._w = 2.0 * np.pi * np.arange(1, A.shape[1] + 1)
+        self._S = S
+        self._k_stance = np.pi * np.arange(S.shape[1])
+        self._stance_fraction = float(cycle.stance_fraction)
+        self._bw = segments.body_mass * GRAVITY
+        self._bw_height = self._bw * segments.height
+        self._cop_scale = scale
+        geo = segments.geometry
+        self._hip = np.asarray(geo.hip_in_pelvis, float)
+        self._knee = np.asarray(geo.knee_in_femur, float)
+        # tibia-frame points: ankle centre, shank COM; foot-frame point: foot COM
+        self._tibia_pts = np.column_stack([geo.ankle_in_tibia, segments.shank.com])   # (3, 2)
+        self._foot_com = np.asarray(segments.foot.com, float)
+        self._mass = np.array([segments.shank.mass, segments.foot.mass])
+        self._inertia = np.stack([segments.shank.inertia, segments.foot.inertia])       # (2, 3, 3)
+        self._offsets = np.array([-self.h, 0.0, self.h, 0.0])
+        self._zero_secondary = np.zeros(5)
+        self._knee_rows = np.tile(self._knee, (4, 1))
+
+    def evaluate(self, t: float, secondary=None, moment_arm: float = 0.045):
+        sec = self._zero_secondary if secondary is None else np.asarray(secondary, float)
+        h, T = self.h, self.T
+        # rows: t - h, t, t + h (knee secondary held), nominal limb at t (no secondary)
+        n = (t + self._offsets) / T
+        p = n % 1.0
+        arg = np.multiply.outer(p, self._w)
+        Q = self._a0 + np.cos(arg) @ self._A + np.sin(arg) @ self._B + np.multiply.outer(n, self._slope)
+        # Z-X-Y angles of the chains pelvis, hip, knee, ankle per row: (4 rows, 4 chains)
+        ang = np.zeros((3, 4, 4))
+        ang[0, :, 0], ang[1, :, 0], ang[2, :, 0] = Q[:, 0], Q[:, 1], Q[:, 2]
+        ang[0, :, 1], ang[1, :, 1], ang[2, :, 1] = Q[:, 6], Q[:, 7], Q[:, 8]
+        ang[0, :, 2] = -Q[:, 9]
+        ang[1, :3, 2], ang[2, :3, 2] = sec[0], sec[1]
+        ang[0, :, 3] = Q[:, 10]
+        c, s = np.cos(ang), np.sin(ang)
+        cz, cx, cy = c
+        sz, sx, sy = s
+        sxsy, sxcy = sx * sy, sx * cy
+        R = np.empty((4, 4, 3, 3))
+        R[..., 0, 0] = cz * cy - sz * sxsy
+        R[..., 0, 1] = -sz * cx
+        R[..., 0, 2] = cz * sy + sz * sxcy
+        R[..., 1, 0] = sz * cy + cz * sxsy
+        R[..., 1, 1] = cz * cx
+        R[..., 1, 2] = sz * sy - cz * sxcy
+        R[..., 2, 0] = -cx * sy
+        R[..., 2, 1] = sx
+        R[..., 2, 2] = cx * cy
+        R_pelvis = R[:, 0]
+        R_femur = R_pelvis @ R[:, 1]
+        R_tibia = R_femur @ R[:, 2]
+        R_foot = R_tibia @ R[:, 3]
+        p_hip = Q[:, 3:6] + R_pelvis @ self._hip
+        knee_off = self._knee_rows.copy()
+        knee_off[:3] += sec[2:5]
+        p_knee = p_hip + (R_femur @ knee_off[:, :, None])[:, :, 0]
+        tib = R_tibia @ self._tibia_pts                     # (4, 3, 2): ankle, shank COM
+        p_ankle = p_knee + tib[:, :, 0]
+        # COM of shank and foot at the stencil rows: (3, 2, 3)
+        com = np.empty((3, 2, 3))
+        com[:, 0] = p_knee[:3] + tib[:3, :, 1]
+        com[:, 1] = p_ankle[:3] + R_foot[:3] @ self._foot_com
+        acc = (com[2] - 2.0 * com[1] + com[0]) / (h * h)    # (2, 3)
+        Rs = np.empty((3, 2, 3, 3))
+        Rs[:, 0], Rs[:, 1] = R_tibia[:3], R_foot[:3]
+        W = Rs[1:] @ Rs[:-1].swapaxes(-1, -2)               # (2: minus, plus; 2 segments; 3, 3)
+        v = 0.5 * (W[..., _I1, _J1] - W[..., _J1, _I1]) / h  # (2, 2, 3) rates at t -/+ h/2
+        omega = 0.5 * (v[0] + v[1])
+        alpha = (v[1] - v[0]) / h
+        R1 = Rs[1]
+        I_G = R1 @ self._inertia @ R1.swapaxes(-1, -2)     # (2, 3, 3), ground
+        force = self._mass[:, None] * (GRAVITY_G - acc)     # (2, 3)
+        O = p_knee[1]
+        Iw = (I_G @ omega[:, :, None])[:, :, 0]
+        Ia = (I_G @ alpha[:, :, None])[:, :, 0]
+        # cross products: (c - O) x f for both segments, w x I w for both
+        a_, b_ = np.empty((4, 3)), np.empty((4, 3))
+        a_[:2], a_[2:] = com[1] - O, omega
+        b_[:2], b_[2:] = force, Iw
+        cr = a_[:, _C1] * b_[:, _C2] - a_[:, _C2] * b_[:, _C1]
+        F = force[0] + force[1]
+        M = cr[0] + cr[1] - cr[2] - cr[3] - Ia[0] - Ia[1]
+        # stance: ground reaction at the centre of pressure (nominal limb, row 3)
+        ph = float(p[1])
+        in_stance = ph < self._stance_fraction
+        grf = np.zeros(3)
+        if in_stance:
+            st = self._S @ np.cos(self._k_stance * (ph / self._stance_fraction))
+            if st[1] > 0.0:   # the series may dip below zero at the very ends
+                grf = self._bw * st[0:3]
+                cop = p_ankle[3] + R_foot[3] @ (self._cop_scale * st[3:6])
+                r = cop - O
+                F = F + grf
+                M = M + r[_C1] * grf[_C2] - r[_C2] * grf[_C1]
+                M[1] += self._bw_height * st[6]
+        RT = R_tibia[1].T
+        F_T, M_T = RT @ F, RT @ M
+        Rf = R_femur[1]
+        E = -float(M_T @ (RT @ Rf[:, 2]))
+        Q_force, unbalanced = quadriceps_force(E, moment_arm)
+        out = np.empty(len(FAST_FIELDS))
+        out[0:3] = p_hip[1]
+        out[3] = math.atan2(-Rf[0, 1], Rf[1, 1])
+        out[4] = math.atan2(Rf[2, 1], math.hypot(Rf[2, 0], Rf[2, 2]))
+        out[5] = math.atan2(-Rf[2, 0], Rf[2, 2])
+        out[6] = Q[1, 9]
+        out[7] = Q_force
+        out[8:11] = F_T
+        out[11:14] = M_T
+        out[14] = unbalanced
+        out[15] = E
+        out[16] = ph
+        out[17:20] = grf
+        if not np.isfinite(out).all():
+            raise ValueError(f"non-finite gait output at t = {t:.6f} s")
+        return out, bool(in_stance)

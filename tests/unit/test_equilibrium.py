@@ -108,3 +108,22 @@ def test_result_matches_the_element_functions(model):
     assert res.extensor_moment_arm == pytest.approx(extensor.extensor_moment_arm(model, kin, res.ligament_force[pt]), rel=1e-9)
     # the external load is balanced by the knee structures in the free directions
     assert res.reaction_force[0] == pytest.approx(-30.0, abs=0.01)
+
+
+def test_scalar_rotation_equals_batched():
+    from knee_fmu.kinematics import rotation_zxy
+
+    angles = (0.3, -0.2, 0.7)
+    batched = rotation_zxy(*[np.array([a]) for a in angles])[0]
+    np.testing.assert_allclose(rotation_zxy(*angles), batched, atol=1e-15)
+
+
+def test_tibia_pose_in_ground_composes_femur_and_knee(model, unloaded_30):
+    from knee_fmu.kinematics import euler_zxy, kinematics, rotation_zxy
+    from knee_fmu.outputs import tibia_pose_in_ground
+
+    p, angles = tibia_pose_in_ground(model, unloaded_30.q, (0.1, 0.9, -0.05), (0.2, 0.05, -0.1))
+    kin = kinematics(model, unloaded_30.q)
+    R_GF = rotation_zxy(0.2, 0.05, -0.1)
+    np.testing.assert_allclose(p, np.array([0.1, 0.9, -0.05]) + R_GF @ kin.p_FT[0], atol=1e-15)
+    np.testing.assert_allclose(angles, euler_zxy(R_GF @ kin.R_FT[0]), atol=1e-14)
