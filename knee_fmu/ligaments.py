@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .kinematics import cross, generalized_forces, kinematics, norm, patella_points, tibia_points
+from .kinematics import generalized_forces, kinematics, norm, patella_points, tibia_points
 
 FEMUR, TIBIA, PATELLA = 0, 1, 2
 
@@ -158,4 +158,4 @@ def potential_energy(model, q):
 
 
 __all__ = ["blankevoort_force", "blankevoort_energy", "sphere_wrap", "ligament_forces", "LigamentResult",
-           "reference_lengths", "potential_energy", "cross"]
+           "reference_lengths", "potential_energy"]

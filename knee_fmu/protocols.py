@@ -13,7 +13,7 @@ import numpy as np
 
 from . import literature as lit
 from .equilibrium import EquilibriumError, TibiaLoad, extrapolated_start, solve_equilibrium
-from .kinematics import COORDINATES
+from .kinematics import COORDINATES, kinematics
 
 GRAVITY = 9.81
 
@@ -88,8 +88,6 @@ def passive_flexion(model, max_deg=100, step_deg=1.0, required_deg=90, quadricep
 def laxity_measure(model, unloaded, loaded, measure):
     """Change from the unloaded state: AP along the unloaded tibia x axis (mm), or a rotation (deg)."""
     if measure == "ap":
-        from .kinematics import kinematics
-
         R = kinematics(model, unloaded.q).R_FT[0]
         return 1e3 * float(R[:, 0] @ (loaded.q[3:6] - unloaded.q[3:6])), "mm"
     i = COORDINATES.index(measure)
