@@ -254,6 +254,9 @@ def validate_system(desc: SystemDescription) -> dict:
             ts, td = infos[c.src_fmu].variables[c.src_var].type, infos[c.dst_fmu].variables[c.dst_var].type
             if ts != td:
                 problems.append(f"connection {c.src} -> {c.dst}: type mismatch {ts} -> {td}")
+            elif ts not in _KINDS:
+                problems.append(f"connection {c.src} -> {c.dst}: {ts} variables cannot be exchanged "
+                                f"(only {', '.join(sorted(_KINDS))})")
             if c.dst in seen_dst:
                 problems.append(f"input {c.dst} is connected twice (from {seen_dst[c.dst]} and {c.src})")
             seen_dst[c.dst] = c.src
@@ -270,7 +273,13 @@ def validate_system(desc: SystemDescription) -> dict:
 
 @dataclass
 class CosimResult:
-    """Recorded columns (name -> list) at the communication points, and run facts."""
+    """Recorded columns (name -> array) at the communication points, and run facts.
+
+    timing: seconds spent in the stepping loop per activity: ``<FMU>.set``,
+    ``<FMU>.do_step``, ``<FMU>.get`` (the FMI calls and the master's packing
+    around them), ``state`` (get/set/free FMU state); the rest of ``wall_s``
+    is the master's own bookkeeping (recording, checks, iteration logic).
+    """
     columns: dict
     completed: bool = True
     message: str = ""
@@ -281,6 +290,7 @@ class CosimResult:
     init_s: float = 0.0         # instantiate + initialize (first run also compiles the knee's kernels)
     simulated_s: float = 0.0
     log: list = field(default_factory=list)
+    timing: dict = field(default_factory=dict)
 
     def array(self, name) -> np.ndarray:
         return np.asarray(self.columns[name], float)
@@ -288,6 +298,38 @@ class CosimResult:
     @property
     def real_time_factor(self) -> float:
         return self.simulated_s / self.wall_s if self.wall_s > 0 else float("nan")
+
+
+#: FMI type -> (ctypes element, setter, getter); every exchanged value travels as a float
+_KINDS = {"Real": (ctypes.c_double, "fmi2SetReal", "fmi2GetReal"),
+          "Integer": (ctypes.c_int, "fmi2SetInteger", "fmi2GetInteger"),
+          "Enumeration": (ctypes.c_int, "fmi2SetInteger", "fmi2GetInteger"),
+          "Boolean": (ctypes.c_int, "fmi2SetBoolean", "fmi2GetBoolean")}
+_STATUS = ("ok", "warning", "discard", "error", "fatal")
+
+
+class _FmiStatus(RuntimeError):
+    """An FMI call returned Discard or worse (``status``), raised by the master's raw calls."""
+
+    def __init__(self, function, status):
+        super().__init__(f"{function} returned {_STATUS[min(int(status), 4)]}")
+        self.function, self.status = function, int(status)
+
+
+class _Group:
+    """One FMI type of a unit's inputs or outputs: value references and a preallocated buffer.
+
+    ``view`` is a numpy view of the ctypes buffer; ``slots`` index the master's value vector.
+    """
+
+    def __init__(self, fn, fname, ctype, vrs, slots):
+        n = len(vrs)
+        self.fn, self.fname, self.n = fn, fname, n
+        self.vrs = (ctypes.c_uint * n)(*vrs)
+        self.buf = (ctype * n)()
+        self.view = np.ctypeslib.as_array(self.buf)
+        self.slots = np.asarray(slots, dtype=np.intp)
+        self.real = ctype is ctypes.c_double
 
 
 class _Unit:
@@ -327,12 +369,14 @@ class _Unit:
         self.worst_status = 0   # 3 error: only freeInstance allowed; 4 fatal: nothing
         self.inputs = []   # (dst vr, dst type, src key)
         self.outputs = []  # (key, vr, type)
+        self.can_state = bool(md.coSimulation.canGetAndSetFMUstate)
+        self.t_set = self.t_step = self.t_get = 0.0   # s in the stepping loop
 
     def vr(self, name):
         return self.vars[name].valueReference
 
     def set_values(self, items):
-        """items: [(vr, type, value)] grouped per type."""
+        """items: [(vr, type, value)] grouped per type (parameters, through fmpy)."""
         by = {}
         for vr, typ, value in items:
             by.setdefault(typ, ([], []))
@@ -348,26 +392,88 @@ class _Unit:
             else:
                 self.slave.setString(vrs, [str(v) for v in vals])
 
-    def get_values(self, items):
-        """items: [(key, vr, type)] -> {key: value}."""
-        out = {}
-        for typ in {t for _, _, t in items}:
-            sel = [(k, vr) for k, vr, t in items if t == typ]
-            vrs = [vr for _, vr in sel]
-            if typ == "Real":
-                vals = self.slave.getReal(vrs)
-            elif typ in ("Integer", "Enumeration"):
-                vals = self.slave.getInteger(vrs)
-            elif typ == "Boolean":
-                vals = [float(bool(b)) for b in self.slave.getBoolean(vrs)]
+    # ------------------------------------------------------------ the stepping loop's raw calls
+
+    def plan(self, slot: dict):
+        """Preallocate one buffer per FMI type for the inputs and the outputs.
+
+        slot: exchanged/recorded key -> index in the master's value vector.  The
+        loop then makes one set call and one get call per type and unit, with
+        the raw fmpy ctypes functions (status codes checked here).
+        """
+        fns = self.slave._functions
+        self._comp = self.slave.component
+        self._do_step = fns["fmi2DoStep"]
+        self._get_state, self._set_state = fns["fmi2GetFMUstate"], fns["fmi2SetFMUstate"]
+        self._free_state = fns["fmi2FreeFMUstate"]
+
+        def groups(items, which):
+            by = {}
+            for vr, typ, key in items:
+                by.setdefault(typ, []).append((vr, slot[key]))
+            out = []
+            for typ, rows in by.items():
+                ctype, setter, getter = _KINDS[typ]
+                fname = setter if which == "set" else getter
+                out.append(_Group(fns[fname], fname, ctype, [r[0] for r in rows], [r[1] for r in rows]))
+            return out
+
+        self.in_groups = groups(self.inputs, "set")
+        self.out_groups = groups([(vr, typ, key) for key, vr, typ in self.outputs], "get")
+
+    def write_inputs(self, values):
+        for g in self.in_groups:
+            if g.real:
+                np.take(values, g.slots, out=g.view)
             else:
-                vals = [float("nan")] * len(vrs)
-            out.update({k: v for (k, _), v in zip(sel, vals)})
-        return out
+                g.view[:] = np.rint(values[g.slots])
+            status = g.fn(self._comp, g.vrs, g.n, g.buf)
+            if status > 1:
+                raise _FmiStatus(g.fname, status)
+
+    def read_outputs(self, values):
+        for g in self.out_groups:
+            status = g.fn(self._comp, g.vrs, g.n, g.buf)
+            if status > 1:
+                raise _FmiStatus(g.fname, status)
+            values[g.slots] = g.view
+
+    def do_step(self, t, h) -> int:
+        return int(self._do_step(self._comp, t, h, 1))
+
+    def get_state(self):
+        from fmpy.fmi2 import fmi2FMUstate
+        state = fmi2FMUstate()
+        status = self._get_state(self._comp, ctypes.byref(state))
+        if status > 1:
+            raise _FmiStatus("fmi2GetFMUstate", status)
+        return state
+
+    def set_state(self, state):
+        status = self._set_state(self._comp, state)
+        if status > 1:
+            raise _FmiStatus("fmi2SetFMUstate", status)
+
+    def free_state(self, state):
+        self._free_state(self._comp, ctypes.byref(state))
 
 
 def _status_of(exc) -> int:
     return int(getattr(exc, "status", 3))
+
+
+class _Loop:
+    """The stepping loop's fixed data: units, value-vector layout, settings, clocks."""
+
+    def __init__(self, desc, units, keys):
+        self.desc, self.units, self.keys = desc, units, keys
+        slot = {k: i for i, k in enumerate(keys)}
+        self.conn_slots = np.array(sorted({slot[c.src] for c in desc.connections}), dtype=np.intp)
+        self.jacobi = desc.ordering == "jacobi"
+        self.need_state = (desc.iterate or desc.max_halvings > 0) and all(u.can_state for u in units)
+        self.t_state = 0.0
+        for u in units:
+            u.plan(slot)
 
 
 def run_system(desc: SystemDescription, progress: bool = True, infos: dict | None = None) -> CosimResult:
@@ -385,7 +491,11 @@ def run_system(desc: SystemDescription, progress: bool = True, infos: dict | Non
     n_steps = int(round((desc.stop_time - t0) / h))
     exchanged = [c.src for c in desc.connections]
     exchanged = list(dict.fromkeys(exchanged))
-    result = CosimResult(columns={"time": []}, log=log)
+    result = CosimResult(columns={"time": np.zeros(0)}, log=log)
+    record = exchanged
+    data = None          # (n_steps + 1, 1 + len(record)): time, then the value vector
+    rows = 0
+    loop = None
     wall0 = _time.perf_counter()
     step0 = None
     try:
@@ -399,18 +509,17 @@ def run_system(desc: SystemDescription, progress: bool = True, infos: dict | Non
         for c in desc.connections:
             v = by_name[c.dst_fmu].vars[c.dst_var]
             by_name[c.dst_fmu].inputs.append((v.valueReference, v.type, c.src))
-        record = []
+        recorded = []
         for u in units:
             keys = set(k.split(".", 1)[1] for k in exchanged if k.split(".", 1)[0] == u.name)
             for pattern in desc.record:
                 fmu, pat = pattern.split(".", 1)
                 if fmu == u.name:
-                    keys |= {n for n, v in u.vars.items() if v.causality == "output" and fnmatch.fnmatchcase(n, pat)}
+                    keys |= {n for n, v in u.vars.items() if v.causality == "output"
+                             and v.type in _KINDS and fnmatch.fnmatchcase(n, pat)}
             u.outputs = [(f"{u.name}.{n}", u.vars[n].valueReference, u.vars[n].type) for n in sorted(keys)]
-            record += [k for k, _, _ in u.outputs]
-        record = list(dict.fromkeys(exchanged + sorted(set(record) - set(exchanged))))
-        for k in record:
-            result.columns[k] = []
+            recorded += [k for k, _, _ in u.outputs]
+        record = list(dict.fromkeys(exchanged + sorted(set(recorded) - set(exchanged))))
         for u in units:
             params = [(u.vr(p), u.vars[p].type, val) for p, val in u.info.spec.parameters.items()]
             u.slave.setupExperiment(startTime=t0, stopTime=desc.stop_time)
@@ -422,28 +531,41 @@ def run_system(desc: SystemDescription, progress: bool = True, infos: dict | Non
                 u.worst_status = max(u.worst_status, _status_of(exc))
                 raise CosimError(f"FMU {u.name!r} failed to initialize at t = {t0} s: {exc}; "
                                  f"last message: {u.last_message!r}", u.name, t0) from exc
-        values = {}
+        loop = _Loop(desc, units, record)
+        data = np.empty((n_steps + 1, 1 + len(record)))
+        values = np.zeros(len(record))
         for u in units:
-            values.update(u.get_values(u.outputs))
-        _record(result, t0, values, record)
+            try:
+                u.read_outputs(values)
+            except _FmiStatus as exc:
+                u.worst_status = max(u.worst_status, exc.status)
+                raise CosimError(f"FMU {u.name!r}: {exc} after initialization; last message: "
+                                 f"{u.last_message!r}", u.name, t0) from exc
+        data[0, 0], data[0, 1:] = t0, values
+        rows = 1
         result.init_s = _time.perf_counter() - wall0
         step0 = _time.perf_counter()
         bar = None
         if progress:
             try:
                 from tqdm import tqdm
-                bar = tqdm(total=n_steps, unit="step", desc="co-simulation", leave=False)
+                bar = tqdm(total=n_steps, unit="step", desc="co-simulation", leave=False, mininterval=0.5)
             except ImportError:
                 bar = None
         try:
             for k in range(n_steps):
                 t = t0 + k * h
-                values = _macro_step(desc, units, values, t, h, result, depth=0)
-                _check_finite(values, t + h, result)
+                values = _macro_step(loop, values, t, h, result, depth=0)
+                if not np.isfinite(values).all():
+                    bad = int(np.flatnonzero(~np.isfinite(values))[0])
+                    fmu, var = record[bad].split(".", 1)
+                    raise CosimError(f"FMU {fmu!r} output {var!r} is not finite ({values[bad]}) "
+                                     f"at t = {t + h:.6f} s", fmu, t + h, var)
                 result.steps += 1
-                _record(result, t0 + (k + 1) * h, values, record)
-                if bar is not None:
-                    bar.update(1)
+                data[rows, 0], data[rows, 1:] = t0 + (k + 1) * h, values
+                rows += 1
+                if bar is not None and k % 64 == 63:
+                    bar.update(64)
         finally:
             if bar is not None:
                 bar.close()
@@ -452,6 +574,10 @@ def run_system(desc: SystemDescription, progress: bool = True, infos: dict | Non
         result.message = str(exc)
         exc.result = result
     finally:
+        if step0 is None:
+            result.init_s = _time.perf_counter() - wall0
+        else:
+            result.wall_s = _time.perf_counter() - step0
         for u in units:
             # FMI 2.0: after fmi2Error only fmi2FreeInstance is allowed, after fmi2Fatal nothing
             if u.instantiated and u.worst_status < 4:
@@ -465,83 +591,84 @@ def run_system(desc: SystemDescription, progress: bool = True, infos: dict | Non
                     shutil.rmtree(u.unzipdir, ignore_errors=True)
                 except Exception:  # noqa: BLE001
                     pass
-        if step0 is None:
-            result.init_s = _time.perf_counter() - wall0
+        if data is None:
+            result.columns = {"time": np.zeros(0), **{k: np.zeros(0) for k in record}}
         else:
-            result.wall_s = _time.perf_counter() - step0
-        result.simulated_s = result.columns["time"][-1] - t0 if result.columns["time"] else 0.0
+            block = data[:rows]
+            result.columns = {"time": block[:, 0], **{k: block[:, 1 + j] for j, k in enumerate(record)}}
+        result.simulated_s = float(result.columns["time"][-1] - t0) if rows else 0.0
+        if loop is not None:
+            for u in units:
+                result.timing.update({f"{u.name}.set": u.t_set, f"{u.name}.do_step": u.t_step,
+                                      f"{u.name}.get": u.t_get})
+            result.timing["state"] = loop.t_state
     return result
 
 
-def _record(result, t, values, record):
-    result.columns["time"].append(t)
-    for k in record:
-        result.columns[k].append(values.get(k, float("nan")))
-
-
-def _check_finite(values, t, result):
-    for k, v in values.items():
-        if not math.isfinite(v):
-            fmu, var = k.split(".", 1)
-            raise CosimError(f"FMU {fmu!r} output {var!r} is not finite ({v}) at t = {t:.6f} s",
-                             fmu, t, var)
-
-
-def _one_pass(desc, units, latest, t, h):
+def _one_pass(loop, latest, t, h):
     """One pass over the units from t to t + h; returns (new values, None) or (None, discarding unit).
 
     latest: exchanged values the inputs start from (values at t, or the previous
     iterate).  Gauss-Seidel feeds each unit the values its predecessors just
     produced; Jacobi feeds every unit ``latest``.
     """
-    new = dict(latest)
-    for u in units:
-        source = latest if desc.ordering == "jacobi" else new
-        items = [(vr, typ, source[src]) for vr, typ, src in u.inputs]
+    clock = _time.perf_counter
+    new = latest.copy()
+    source = latest if loop.jacobi else new
+    for u in loop.units:
+        c0 = clock()
         try:
-            u.set_values(items)
-        except Exception as exc:
-            u.worst_status = max(u.worst_status, _status_of(exc))
-            bad = next((src for _, _, src in u.inputs if not math.isfinite(source[src])), None)
+            u.write_inputs(source)
+        except _FmiStatus as exc:
+            u.worst_status = max(u.worst_status, exc.status)
+            bad = next((src for _, _, src in u.inputs
+                        if not math.isfinite(source[loop.keys.index(src)])), None)
             raise CosimError(f"FMU {u.name!r} rejected its inputs at t = {t:.6f} s"
-                             f"{f' (non-finite {bad})' if bad else ''}: {exc}", u.name, t, bad) from exc
-        try:
-            u.slave.doStep(t, h)
-        except Exception as exc:
-            status = _status_of(exc)
+                             f"{f' (non-finite {bad})' if bad else ''}: {exc}; last message: "
+                             f"{u.last_message!r}", u.name, t, bad) from exc
+        c1 = clock()
+        status = u.do_step(t, h)
+        c2 = clock()
+        u.t_set += c1 - c0
+        u.t_step += c2 - c1
+        if status > 1:
             if status == 2:
                 return None, u
             u.worst_status = max(u.worst_status, status)
-            names = ", ".join(f"{src}={source[src]:.6g}" for _, _, src in u.inputs)
+            names = ", ".join(f"{src}={source[loop.keys.index(src)]:.6g}" for _, _, src in u.inputs)
             raise CosimError(
-                f"FMU {u.name!r} returned {['ok', 'warning', 'discard', 'error', 'fatal'][min(status, 4)]} "
+                f"FMU {u.name!r} returned {_STATUS[min(status, 4)]} "
                 f"from doStep at t = {t:.6f} s (h = {h:g} s); last message: {u.last_message!r}; "
-                f"inputs: {names}", u.name, t, u.last_message) from exc
-        new.update(u.get_values(u.outputs))
+                f"inputs: {names}", u.name, t, u.last_message)
+        try:
+            u.read_outputs(new)
+        except _FmiStatus as exc:
+            u.worst_status = max(u.worst_status, exc.status)
+            raise CosimError(f"FMU {u.name!r}: {exc} at t = {t + h:.6f} s; last message: "
+                             f"{u.last_message!r}", u.name, t + h) from exc
+        u.t_get += clock() - c2
     return new, None
 
 
-def _macro_step(desc, units, values, t, h, result, depth):
+def _macro_step(loop, values, t, h, result, depth):
     """Advance all units from t to t + h; Discard -> two half steps from the saved state."""
-    need_state = desc.iterate or desc.max_halvings > 0
-    states = []
-    if need_state:
-        for u in units:
-            if not u.info.md.coSimulation.canGetAndSetFMUstate:
-                states = None
-                break
-            states.append(u.slave.getFMUstate())
+    desc, units = loop.desc, loop.units
+    clock = _time.perf_counter
+    states = None
+    if loop.need_state:
+        c0 = clock()
+        states = [u.get_state() for u in units]
+        loop.t_state += clock() - c0
     try:
-        start = dict(values)
-        new, failed = _one_pass(desc, units, start, t, h)
+        new, failed = _one_pass(loop, values, t, h)
         it = 1
         while new is not None and desc.iterate and it < desc.max_iterations:
             # fixed point: repeat the step from the saved state with the latest exchanged values
             prev = new
-            _restore(units, states)
-            new, failed = _one_pass(desc, units, prev, t, h)
+            _restore(loop, states)
+            new, failed = _one_pass(loop, prev, t, h)
             it += 1
-            if new is not None and _converged(desc, new, prev):
+            if new is not None and _converged(loop, new, prev):
                 break
         result.iterations += it
         if new is not None:
@@ -553,22 +680,34 @@ def _macro_step(desc, units, values, t, h, result, depth):
             raise CosimError(f"FMU {failed.name!r} discarded the step at t = {t:.6f} s (h = {h:g} s) "
                              f"after {why}; last message: {failed.last_message!r}", failed.name, t,
                              failed.last_message)
-        _restore(units, states)
-        mid = _macro_step(desc, units, values, t, h / 2, result, depth + 1)
-        return _macro_step(desc, units, mid, t + h / 2, h / 2, result, depth + 1)
+        _restore(loop, states)
+        mid = _macro_step(loop, values, t, h / 2, result, depth + 1)
+        return _macro_step(loop, mid, t + h / 2, h / 2, result, depth + 1)
     finally:
-        for u, s in zip(units, states or []):
-            u.slave.freeFMUstate(s)
+        if states is not None:
+            c0 = clock()
+            for u, s in zip(units, states):
+                u.free_state(s)
+            loop.t_state += clock() - c0
 
 
-def _restore(units, states):
-    for u, s in zip(units, states or []):
-        u.slave.setFMUstate(s)
+def _restore(loop, states):
+    if states is None:
+        return
+    c0 = _time.perf_counter()
+    for u, s in zip(loop.units, states):
+        try:
+            u.set_state(s)
+        except _FmiStatus as exc:
+            u.worst_status = max(u.worst_status, exc.status)
+            raise CosimError(f"FMU {u.name!r}: {exc} while rolling back; last message: "
+                             f"{u.last_message!r}", u.name) from exc
+    loop.t_state += _time.perf_counter() - c0
 
 
-def _converged(desc, a, b) -> bool:
-    keys = [c.src for c in desc.connections]
-    return all(abs(a[k] - b[k]) <= desc.tolerance * max(1.0, abs(b[k])) for k in keys)
+def _converged(loop, a, b) -> bool:
+    s = loop.conn_slots
+    return bool(np.all(np.abs(a[s] - b[s]) <= loop.desc.tolerance * np.maximum(1.0, np.abs(b[s]))))
 
 
 def write_csv(result: CosimResult, path) -> Path:
@@ -576,7 +715,7 @@ def write_csv(result: CosimResult, path) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     names = list(result.columns)
-    data = np.column_stack([np.asarray(result.columns[n], float) for n in names]) if result.columns["time"] \
+    data = np.column_stack([np.asarray(result.columns[n], float) for n in names]) if len(result.columns["time"]) \
         else np.zeros((0, len(names)))
     np.savetxt(path, data, delimiter=",", header=",".join(names), comments="", fmt="%.9g")
     return path

@@ -283,8 +283,23 @@ class LimbEvaluator:
         self.T = cycle.duration if duration is None else float(duration)
         self.h = float(h)
         self._a0, self._slope = f * a0, f * slope
-        self._A, self._B = (f[:, None] * A).T.copy(), (f[:, None] * B).T.copy()   # (K, channels)
+        self._AB = np.vstack([(f[:, None] * A).T, (f[:, None] * B).T])   # (2K, channels): cos, sin rows
         self._w = 2.0 * np.pi * np.arange(1, A.shape[1] + 1)
+        self._K = A.shape[1]
+        # Z-X-Y angles (axis, chain) of pelvis, hip, knee, ankle as columns of [Q, adduction,
+        # internal rotation, 0]; the knee's flexion angle enters negated
+        n_ch = A.shape[0]
+        col = {c: i for i, c in enumerate(("pelvis_tilt", "pelvis_list", "pelvis_rot", "pelvis_tx", "pelvis_ty",
+                                             "pelvis_tz", "hip_flexion", "hip_adduction", "hip_rotation",
+                                             "knee_flexion", "ankle_flexion"))}
+        add, irot, zero = n_ch, n_ch + 1, n_ch + 2
+        self._n_cols = n_ch + 3
+        self._ang_idx = np.array([
+            [col["pelvis_tilt"], col["hip_flexion"], col["knee_flexion"], col["ankle_flexion"]],   # z
+            [col["pelvis_list"], col["hip_adduction"], add, zero],                                # x
+            [col["pelvis_rot"], col["hip_rotation"], irot, zero]])                                # y
+        self._ang_sign = np.ones((3, 4))
+        self._ang_sign[0, 2] = -1.0
         self._S = S
         self._k_stance = np.pi * np.arange(S.shape[1])
         self._stance_fraction = float(cycle.stance_fraction)
@@ -310,14 +325,17 @@ class LimbEvaluator:
         n = (t + self._offsets) / T
         p = n % 1.0
         arg = np.multiply.outer(p, self._w)
-        Q = self._a0 + np.cos(arg) @ self._A + np.sin(arg) @ self._B + np.multiply.outer(n, self._slope)
-        # Z-X-Y angles of the chains pelvis, hip, knee, ankle per row: (4 rows, 4 chains)
-        ang = np.zeros((3, 4, 4))
-        ang[0, :, 0], ang[1, :, 0], ang[2, :, 0] = Q[:, 0], Q[:, 1], Q[:, 2]
-        ang[0, :, 1], ang[1, :, 1], ang[2, :, 1] = Q[:, 6], Q[:, 7], Q[:, 8]
-        ang[0, :, 2] = -Q[:, 9]
-        ang[1, :3, 2], ang[2, :3, 2] = sec[0], sec[1]
-        ang[0, :, 3] = Q[:, 10]
+        K = self._K
+        cs = np.empty((4, 2 * K))
+        np.cos(arg, out=cs[:, :K])
+        np.sin(arg, out=cs[:, K:])
+        Qx = np.zeros((4, self._n_cols))
+        Q = Qx[:, :-3]
+        np.matmul(cs, self._AB, out=Q)
+        Q += self._a0 + np.multiply.outer(n, self._slope)
+        Qx[:3, -3:-1] = sec[0:2]
+        # Z-X-Y angles (axis, row, chain) of the chains pelvis, hip, knee, ankle
+        ang = Qx[:, self._ang_idx].transpose(1, 0, 2) * self._ang_sign[:, None, :]
         c, s = np.cos(ang), np.sin(ang)
         cz, cx, cy = c
         sz, sx, sy = s

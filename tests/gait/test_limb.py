@@ -93,3 +93,22 @@ def test_whole_cycle_is_plausible(cycle, segments):
     early = stance & (ts < 0.25 * cycle.duration)
     assert E[early].max() > 0.1 * segments.body_mass          # [N.m], > 0.1 N.m/kg
     assert np.all(np.isfinite([o.quadriceps_force for o in outs]))
+
+
+def test_fast_evaluator_matches_gait_outputs(cycle, segments):
+    """LimbEvaluator (the FMU's path) reproduces gait_outputs, with and without knee secondary motion."""
+    ev = limb.LimbEvaluator(cycle, segments)
+    rng = np.random.default_rng(1)
+    for t in np.linspace(0.0, 2.0 * cycle.duration, 97):
+        sec = rng.normal(size=5) * [0.05, 0.1, 0.003, 0.003, 0.003] * (t > 0.3)
+        arm = 0.03 + 0.02 * rng.random()
+        ref = limb.gait_outputs(cycle, segments, t, sec, arm)
+        vec, in_stance = ev.evaluate(t, sec, arm)
+        expected = np.r_[ref.femur_position, ref.femur_rotation, ref.knee_flexion, ref.quadriceps_force,
+                         ref.tibia_force, ref.tibia_moment, ref.unbalanced_flexor_moment,
+                         ref.extensor_moment, ref.phase, ref.grf]
+        assert in_stance == ref.in_stance
+        # central differences over 1 ms amplify rounding: agreement to ~1e-8 of max(1, |value|)
+        assert np.all(np.abs(vec - expected) <= 1e-7 * np.maximum(1.0, np.abs(expected))), t
+    with pytest.raises(ValueError, match="extensor_moment_arm"):
+        ev.evaluate(0.1, None, 0.0)

@@ -1,0 +1,98 @@
+"""RigidLimbGait.fmu through fmpy: FMU state round trips are bit-identical; a NaN input is discarded."""
+
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+fmpy = pytest.importorskip("fmpy")
+pytest.importorskip("pythonfmu")
+
+from fmpy import extract, read_model_description  # noqa: E402
+from fmpy.fmi1 import FMICallException  # noqa: E402
+from fmpy.fmi2 import FMU2Slave  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[2]
+H = 1e-3  # s
+
+
+@pytest.fixture(scope="module")
+def gait_fmu(tmp_path_factory):
+    """A RigidLimbGait.fmu built from this checkout (build_fmu.py --only RigidLimbGait)."""
+    out = tmp_path_factory.mktemp("gait_fmu")
+    proc = subprocess.run([sys.executable, str(ROOT / "build_fmu.py"), "--only", "RigidLimbGait", "--out", str(out)],
+                          cwd=ROOT, capture_output=True, text=True, timeout=600)
+    fmu = out / "RigidLimbGait.fmu"
+    assert proc.returncode == 0 and fmu.is_file(), proc.stderr[-2000:]
+    return fmu
+
+
+@pytest.fixture()
+def slave(gait_fmu, tmp_path):
+    md = read_model_description(str(gait_fmu))
+    s = FMU2Slave(guid=md.guid, unzipDirectory=extract(str(gait_fmu), str(tmp_path / "x")),
+                  modelIdentifier=md.coSimulation.modelIdentifier, instanceName="gait")
+    s.instantiate(loggingOn=False)
+    s.setupExperiment(startTime=0.0)
+    s.enterInitializationMode()
+    s.exitInitializationMode()
+    s.vars = {v.name: v for v in md.modelVariables}
+    s.outs = [v.valueReference for v in md.modelVariables if v.causality == "output" and v.type == "Real"]
+    s.stance = [s.vars["gait.in_stance"].valueReference]
+    yield s
+    s.terminate()
+    s.freeInstance()
+
+
+def knee_inputs(s, k):
+    """Plausible, changing knee feedback at step k (rad, m, N, N.m)."""
+    names = ["tibia.adduction", "tibia.internal_rotation", "tibia.anterior", "knee.extensor_moment_arm",
+             "knee.reaction.force.y"]
+    values = [0.01 * math.sin(k / 7), 0.05 * math.cos(k / 5), 0.002 * math.sin(k / 3), 0.04 + 0.005 * math.sin(k / 9),
+              -500.0 * math.sin(k / 11)]
+    return [s.vars[n].valueReference for n in names], values
+
+
+def run(s, k0, n):
+    """n steps from step k0 with the knee_inputs; outputs after each (Real list, in_stance)."""
+    rows = []
+    for k in range(k0, k0 + n):
+        s.setReal(*knee_inputs(s, k))
+        s.doStep(k * H, H)
+        rows.append((s.getReal(s.outs), s.getBoolean(s.stance)))
+    return rows
+
+
+def test_state_round_trip_is_bit_identical(slave):
+    run(slave, 0, 150)                     # into stance, loaded
+    state = slave.getFMUstate()
+    first = run(slave, 150, 40)
+    slave.setFMUstate(state)
+    again = run(slave, 150, 40)
+    assert again == first                  # exact float equality, every output, every step
+    # serialized and restored: the same again
+    blob = slave.serializeFMUstate(state)
+    restored = slave.deSerializeFMUstate(blob)
+    run(slave, 190, 5)                     # move on, then roll back from the bytes
+    slave.setFMUstate(restored)
+    assert run(slave, 150, 40) == first
+    slave.freeFMUstate(restored)
+    slave.freeFMUstate(state)
+
+
+def test_nan_input_is_discarded_and_a_later_valid_step_works(slave):
+    run(slave, 0, 100)
+    before = slave.getReal(slave.outs)
+    state = slave.getFMUstate()
+    reference = run(slave, 100, 1)[0]
+    slave.setFMUstate(state)
+    adduction = slave.vars["tibia.adduction"].valueReference
+    slave.setReal([adduction], [float("nan")])
+    with pytest.raises(FMICallException) as info:
+        slave.doStep(100 * H, H)
+    assert info.value.status == 2          # fmi2Discard
+    assert slave.getReal(slave.outs) == before   # outputs keep the last valid values
+    assert run(slave, 100, 1)[0] == reference    # the retried step with valid inputs
+    slave.freeFMUstate(state)
