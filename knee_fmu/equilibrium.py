@@ -104,9 +104,9 @@ def residual_and_jacobian(model, q, quadriceps_force, load=NO_LOAD):
     return _evaluate(model, q, quadriceps_force, load)[:2]
 
 
-def _evaluate(model, q, quadriceps_force, load):
-    """Residual, Jacobian and the element results at q (kept for the result object)."""
-    return fast_residual.residual_and_jacobian(model, q, quadriceps_force, load.force, load.moment)
+def _evaluate(model, q, quadriceps_force, load, jacobian=True):
+    """Residual, Jacobian (zeros unless asked) and the element results at q (kept for the result object)."""
+    return fast_residual.residual_and_jacobian(model, q, quadriceps_force, load.force, load.moment, jacobian)
 
 
 def residual(model, q, quadriceps_force, load=NO_LOAD):
@@ -203,17 +203,6 @@ def _accept(model, q, dx, m0, alpha, quadriceps_force, load):
     return None
 
 
-def _line_search(model, q, dx, m0, quadriceps_force, load):
-    """Backtracking along the Newton direction; None when no step length reduces the merit."""
-    alpha = 1.0
-    for _ in range(9):
-        trial = _accept(model, q, alpha * dx, m0, alpha, quadriceps_force, load)
-        if trial is not None:
-            return trial
-        alpha *= 0.5
-    return None
-
-
 def _levenberg_marquardt_step(model, q, r, jac, m0, quadriceps_force, load):
     """Fallback when the Newton direction fails (kinks where faces enter contact, near-singular J)."""
     w = np.where(ROTATIONAL, MOMENT_WEIGHT, 1.0)
@@ -231,37 +220,27 @@ def _levenberg_marquardt_step(model, q, r, jac, m0, quadriceps_force, load):
 
 
 def _newton(model, q, quadriceps_force, load, tol, mtol, max_iter):
-    q = q.copy()
-    r, jac, rec = _evaluate(model, q, quadriceps_force, load)
-    for it in range(max_iter + 1):
-        if not (np.all(np.isfinite(r)) and np.all(np.isfinite(jac))):
-            return q, r, it, Status.NON_FINITE, rec
-        if _converged(r, tol, mtol):
-            return q, r, it, Status.CONVERGED, rec
-        if it == max_iter:
-            break
-        try:
-            dx = np.linalg.solve(jac, -r)
-        except np.linalg.LinAlgError:
-            dx = np.linalg.lstsq(jac, -r, rcond=1e-12)[0]
-        # limit the step length, keeping its direction
-        dx *= min(1.0, float(np.min(STEP_LIMIT / np.maximum(np.abs(dx), 1e-300))))
-        m0 = _merit(r)
-        # the full step usually succeeds: evaluate it with its Jacobian so that it is reused
-        trial = q.copy()
-        trial[FREE] += dx
-        r_trial, jac_trial, rec_trial = _evaluate(model, trial, quadriceps_force, load)
-        if np.all(np.isfinite(r_trial)) and _merit(r_trial) < (1.0 - 1e-4) * m0:
-            q, r, jac, rec = trial, r_trial, jac_trial, rec_trial
-            continue
-        trial = _line_search(model, q, 0.5 * dx, m0, quadriceps_force, load)
+    """Damped Newton iteration (compiled, :func:`knee_fmu.fast_residual.newton`).
+
+    When no step length along the Newton direction reduces the residual (kinks where
+    faces enter contact, a near-singular Jacobian), one Levenberg-Marquardt step is
+    tried here and the iteration goes on from it.
+    Returns (q, residual, iterations, Status, element results at q).
+    """
+    total = 0
+    while True:
+        q, r, it, status, rec = fast_residual.newton(model, q, quadriceps_force, load.force, load.moment, tol, mtol,
+                                                     max_iter - total, STEP_LIMIT, MOMENT_WEIGHT)
+        total += it
+        status = Status(status)
+        if status != Status.LINE_SEARCH_FAILED or total >= max_iter:
+            return q, r, total, status, rec
+        r, jac, _ = _evaluate(model, q, quadriceps_force, load)
+        trial = _levenberg_marquardt_step(model, q, r, jac, _merit(r), quadriceps_force, load)
         if trial is None:
-            trial = _levenberg_marquardt_step(model, q, r, jac, m0, quadriceps_force, load)
-        if trial is None:
-            return q, r, it, Status.LINE_SEARCH_FAILED, rec
+            return q, r, total, status, rec
         q = trial
-        r, jac, rec = _evaluate(model, q, quadriceps_force, load)
-    return q, r, max_iter, Status.MAX_ITERATIONS, rec
+        total += 1
 
 
 def validate_inputs(model, flexion, quadriceps_force, load):

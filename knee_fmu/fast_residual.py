@@ -312,6 +312,93 @@ def _residual_jacobian(q, quad_force, load_f, load_m, want_jacobian, knee_centre
     return residual, jac, out_lig, out_contact, out_misc
 
 
+# Newton statuses shared with knee_fmu.equilibrium.Status
+CONVERGED, MAX_ITERATIONS, LINE_SEARCH_FAILED, NON_FINITE = 0, 1, 2, 3
+
+
+@njit
+def _weighted_merit(r, moment_weight):
+    total = 0.0
+    for i in range(6):
+        w = moment_weight if i < 2 else 1.0      # adduction, internal rotation: moments
+        total += (w * r[i]) ** 2
+    return total
+
+
+@njit
+def _is_converged(r, tol, mtol):
+    for i in range(6):
+        if abs(r[i]) > (mtol if i < 2 else tol):
+            return False
+    return True
+
+
+@njit
+def _newton(q0, quad_force, load_f, load_m, tol, mtol, max_iter, step_limit, moment_weight, knee_centre, face_centre,
+            face_area, face_comp, n_medial, plane_normal, plane_offset, k_cart, lig_ob, lig_o, lig_ib, lig_i, lig_k,
+            lig_l0, lig_et, lig_wrap, wrap_c, wrap_r, pat_c, pat_r, pat_ratio, pat_lat, quad_p, quad_f):
+    """Damped Newton on the free coordinates (q[1:7]); the Jacobian only where a step starts.
+
+    Step limited per coordinate (keeping its direction), then backtracking on the weighted
+    squared residual. Returns (q, residual, iterations, status, element records at q);
+    LINE_SEARCH_FAILED hands the iterate back for the caller's fallback.
+    """
+    q = q0.copy()
+    r, jac, lig, con, misc = _residual_jacobian(
+        q, quad_force, load_f, load_m, False, knee_centre, face_centre, face_area, face_comp, n_medial,
+        plane_normal, plane_offset, k_cart, lig_ob, lig_o, lig_ib, lig_i, lig_k, lig_l0, lig_et, lig_wrap, wrap_c,
+        wrap_r, pat_c, pat_r, pat_ratio, pat_lat, quad_p, quad_f)
+    it = 0
+    while True:
+        if not np.all(np.isfinite(r)):
+            return q, r, it, NON_FINITE, lig, con, misc
+        if _is_converged(r, tol, mtol):
+            return q, r, it, CONVERGED, lig, con, misc
+        if it >= max_iter:
+            return q, r, it, MAX_ITERATIONS, lig, con, misc
+        r, jac, lig, con, misc = _residual_jacobian(
+            q, quad_force, load_f, load_m, True, knee_centre, face_centre, face_area, face_comp, n_medial,
+            plane_normal, plane_offset, k_cart, lig_ob, lig_o, lig_ib, lig_i, lig_k, lig_l0, lig_et, lig_wrap, wrap_c,
+            wrap_r, pat_c, pat_r, pat_ratio, pat_lat, quad_p, quad_f)
+        if not np.all(np.isfinite(jac)):
+            return q, r, it, NON_FINITE, lig, con, misc
+        # a singular Jacobian (a coordinate with no stiffness) goes to the caller's fallback
+        if abs(np.linalg.det(jac)) < 1e-300:
+            return q, r, it, LINE_SEARCH_FAILED, lig, con, misc
+        dx = np.linalg.solve(jac, -r)
+        scale = 1.0
+        for i in range(6):
+            if abs(dx[i]) * scale > step_limit[i]:
+                scale = step_limit[i] / abs(dx[i])
+        m0 = _weighted_merit(r, moment_weight)
+        alpha = scale
+        accepted = False
+        for _ in range(10):
+            trial = q.copy()
+            for i in range(6):
+                trial[1 + i] += alpha * dx[i]
+            rt, _, lt, ct, mt = _residual_jacobian(
+                trial, quad_force, load_f, load_m, False, knee_centre, face_centre, face_area, face_comp, n_medial,
+                plane_normal, plane_offset, k_cart, lig_ob, lig_o, lig_ib, lig_i, lig_k, lig_l0, lig_et, lig_wrap,
+                wrap_c, wrap_r, pat_c, pat_r, pat_ratio, pat_lat, quad_p, quad_f)
+            if np.all(np.isfinite(rt)) and _weighted_merit(rt, moment_weight) < (1.0 - 1e-4 * alpha / scale) * m0:
+                accepted = True
+                break
+            alpha *= 0.5
+        it += 1
+        if not accepted:
+            return q, r, it, LINE_SEARCH_FAILED, lig, con, misc
+        q, r, lig, con, misc = trial, rt, lt, ct, mt
+
+
+def newton(model, q0, quadriceps_force, load_force, load_moment, tol, mtol, max_iter, step_limit, moment_weight):
+    """Compiled Newton iteration (see ``_newton``): (q, residual, iterations, status, (lig, con, misc))."""
+    q, r, it, status, lig, con, misc = _newton(
+        np.asarray(q0, float), float(quadriceps_force), np.asarray(load_force, float), np.asarray(load_moment, float),
+        float(tol), float(mtol), int(max_iter), np.asarray(step_limit, float), float(moment_weight), *_packed(model))
+    return q, r, it, status, (lig, con, misc)
+
+
 @njit
 def _element_results(q, quad_force, knee_centre, face_centre, face_area, face_comp, n_medial, plane_normal,
                      plane_offset, k_cart, lig_ob, lig_o, lig_ib, lig_i, lig_k, lig_l0, lig_et, lig_wrap, wrap_c,

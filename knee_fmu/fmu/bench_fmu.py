@@ -24,7 +24,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from .. import load_model, solve_equilibrium
+from .. import extrapolated_start, load_model, solve_equilibrium
 
 try:  # optional in the package; present when the knee API exports it
     from .. import fmu_outputs
@@ -93,6 +93,7 @@ def bench_fmu(fmu_path: str | Path | None = None, n_steps: int = 300, n_state: i
             # through the Python API (same inputs, same chain of warm starts) for the split
             model = load_model(None)
             res = solve_equilibrium(model, sweep[0][0], quadriceps_force=100.0)
+            before = None
             step_times, solve_times, paired = [], [], []
             t = 0.0
             for k, (flexion, quad) in enumerate(sweep):
@@ -101,7 +102,9 @@ def bench_fmu(fmu_path: str | Path | None = None, n_steps: int = 300, n_state: i
                 fmu.doStep(currentCommunicationPoint=t, communicationStepSize=STEP)
                 fmu.getReal(out_vrs)
                 t1 = time.perf_counter()
-                res = solve_equilibrium(model, flexion, quadriceps_force=quad, warm_start=res.q)
+                # the FMU's warm start: the last solution extrapolated over the last two steps
+                start = extrapolated_start(res, before)
+                before, res = res, solve_equilibrium(model, flexion, quadriceps_force=quad, warm_start=start)
                 if fmu_outputs is not None:
                     fmu_outputs(model, res, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
                 t2 = time.perf_counter()
