@@ -34,6 +34,13 @@ import numpy as np
 from .execution import ExecutionPlan, Runner, SampleStore, StudyError, plan_execution
 
 STRAIN_WINDOW = (-0.10, 0.10)
+# bounds="neighbourhood": nominal +/- 6% strain, never tauter than the 10% physiological limit;
+# slack bundles (negative reference strain) may go to -15%
+NEIGHBOURHOOD = 0.06
+NEIGHBOURHOOD_LIMITS = (-0.15, 0.10)
+# method="evolution": rows outside their range, each counting 1 + ROW_DISTANCE_WEIGHT x (distance / width, capped at 2)
+ROW_DISTANCE_WEIGHT = 0.2
+ROW_FAIL_SCORE = 2.0
 FAIL_RESIDUAL = 1.0
 PULL_WEIGHT = 0.05
 PULL_SCALE_STRAIN = 0.01
@@ -77,14 +84,31 @@ def row_residuals(rows, margin=0.0):
     return np.array(out, float)
 
 
+def rows_outside_score(rows):
+    """The evolution method's objective: rows outside their literature range, with a distance tie-breaker."""
+    if rows is None:
+        return 1e3
+    score = 0.0
+    for r in rows:
+        if r["inside"]:
+            continue
+        if r["model"] is None:
+            score += ROW_FAIL_SCORE
+            continue
+        width = max(r["lit_max"] - r["lit_min"], 1e-12)
+        dist = (r["lit_min"] - r["model"]) if r["model"] < r["lit_min"] else (r["model"] - r["lit_max"])
+        score += 1.0 + ROW_DISTANCE_WEIGHT * min(dist / width, 2.0)
+    return score
+
+
 class Variables:
     """The fitted parameters: reference strains of ``bundles`` (then stiffnesses of ``stiffness_bundles``)."""
 
     def __init__(self, model, bundles, stiffness_bundles=(), bounds="table1"):
         from ..ligaments import reference_lengths
 
-        if bounds not in ("table1", "strain"):
-            raise StudyError(f"--bounds = {bounds!r}: must be 'table1' or 'strain'")
+        if bounds not in ("table1", "strain", "neighbourhood"):
+            raise StudyError(f"--bounds = {bounds!r}: must be 'table1', 'strain' or 'neighbourhood'")
         for name in list(bundles) + list(stiffness_bundles):
             if name not in model.ligament_names:
                 raise StudyError(f"unknown bundle {name!r}; valid names: {list(model.ligament_names)}")
@@ -97,9 +121,12 @@ class Variables:
         slack = model.ligament_slack_length[idx]
         self.strain_nominal = self.l_ref[idx] / slack - 1.0
         lo, hi, source = [], [], {}
-        for b, i in zip(self.bundles, idx):
+        for b, i, e_nom in zip(self.bundles, idx, self.strain_nominal):
             e_lo, e_hi = STRAIN_WINDOW
-            src = f"reference strain {100 * e_lo:+.0f}% to {100 * e_hi:+.0f}% at full extension"
+            if bounds == "neighbourhood":
+                lo_n, hi_n = NEIGHBOURHOOD_LIMITS
+                e_lo, e_hi = max(lo_n, e_nom - NEIGHBOURHOOD), min(hi_n, e_nom + NEIGHBOURHOOD)
+            src = f"reference strain {100 * e_lo:+.1f}% to {100 * e_hi:+.1f}% at full extension"
             if bounds == "table1" and b in TABLE1_SLACK_RANGE:
                 s_lo, s_hi = TABLE1_SLACK_RANGE[b]
                 t_lo, t_hi = self.l_ref[i] / s_hi - 1.0, self.l_ref[i] / s_lo - 1.0
@@ -218,7 +245,8 @@ def default_calibrated_path():
 
 
 def run_calibration(model=None, out="calibration_out", model_out=None, bundles=None, fit_stiffness=False, bounds="table1",
-                    pull=PULL_WEIGHT, max_nfev=25, margin=0.0, plan: ExecutionPlan | None = None, progress=True, runner: Runner | None = None):
+                    pull=PULL_WEIGHT, max_nfev=25, margin=0.0, plan: ExecutionPlan | None = None, progress=True, runner: Runner | None = None,
+                    method="least_squares", maxiter=20, popsize=8, seed=1):
     """Fit slack lengths (and optionally stiffness) so that the battery falls inside the literature ranges.
 
     Args:
@@ -228,10 +256,14 @@ def run_calibration(model=None, out="calibration_out", model_out=None, bundles=N
         fit_stiffness: also fit the stiffness of the same bundles.
         max_nfev: budget of objective evaluations for least_squares (each accepted step also costs
             one battery per variable for the Jacobian).
+        method: ``"least_squares"`` (the objective above) or ``"evolution"``: scipy's
+            differential_evolution on :func:`rows_outside_score` (rows outside their ranges, with a
+            distance tie-breaker), ``maxiter`` generations of ``popsize`` x n_variables batteries,
+            evaluated in parallel on the study's runner; seeded, so reproducible.
         model_out: calibrated model file (default ``models/calibrated_knee.toml``).
     Writes ``OUT/calibration.json``, ``OUT/calibration_report.md`` and the model file.
     """
-    from scipy.optimize import least_squares
+    from scipy.optimize import differential_evolution, least_squares
 
     from .. import load_model
     from ..protocols import run_battery
@@ -243,6 +275,11 @@ def run_calibration(model=None, out="calibration_out", model_out=None, bundles=N
         raise StudyError(f"--pull = {pull!r}: must be >= 0")
     if not (0.0 <= margin < 0.5):
         raise StudyError(f"--margin = {margin!r}: must be in [0, 0.5)")
+    if method not in ("least_squares", "evolution"):
+        raise StudyError(f"--method = {method!r}: must be 'least_squares' or 'evolution'")
+    for label, value in (("--maxiter", maxiter), ("--popsize", popsize)):
+        if isinstance(value, bool) or int(value) != value or value < 1:
+            raise StudyError(f"{label} = {value!r}: must be an integer >= 1")
     model = load_model() if model is None else model
     bundles = list(model.reference_strain) if bundles is None else list(bundles)
     var = Variables(model, bundles, bundles if fit_stiffness else (), bounds=bounds)
@@ -260,26 +297,42 @@ def run_calibration(model=None, out="calibration_out", model_out=None, bundles=N
         runner.prepare(obj.context)             # workers start while the nominal battery runs here
         before = run_battery(model)
         obj.n_rows = len(before.rows)
-        cost_nominal = 0.5 * float(np.sum(obj.residuals_of(x_nominal, before.rows) ** 2))
-        cost_start = obj.cost(x0)
-        bar = _bar(max_nfev, progress)
-        calls = {"n": 0}
+        if method == "evolution":
+            cost_of = lambda x: rows_outside_score(obj._rows([x])[0])    # noqa: E731
+            cost_nominal = rows_outside_score(before.rows)
+        else:
+            cost_of = obj.cost
+            cost_nominal = 0.5 * float(np.sum(obj.residuals_of(x_nominal, before.rows) ** 2))
+        cost_start = cost_of(x0)
+        total = int(maxiter + 1) * int(popsize) * len(x0) if method == "evolution" else max_nfev
+        bar = _bar(total, progress)
 
         def fun(x):
-            calls["n"] += 1
             f = obj(x)
             bar.update(1)
             bar.set_postfix(cost=f"{0.5 * f @ f:.4g}", batteries=obj.batteries, refresh=False)
             return f
 
+        def parallel_map(func, points):
+            # differential_evolution hands over a whole generation: run its batteries in parallel
+            points = [np.asarray(p, float) for p in points]
+            obj._rows(points)
+            bar.update(len(points))
+            return [func(p) for p in points]
+
         try:
-            res = least_squares(fun, x0, jac=obj.jac, bounds=(var.lower, var.upper), method="trf", x_scale=var.scale,
-                                max_nfev=int(max_nfev), xtol=1e-6, ftol=1e-6, gtol=1e-8)
+            if method == "evolution":
+                res = differential_evolution(cost_of, list(zip(var.lower, var.upper)), x0=x0, popsize=int(popsize),
+                                             maxiter=int(maxiter), seed=seed, workers=parallel_map, updating="deferred",
+                                             polish=False, tol=0.0)
+            else:
+                res = least_squares(fun, x0, jac=obj.jac, bounds=(var.lower, var.upper), method="trf", x_scale=var.scale,
+                                    max_nfev=int(max_nfev), xtol=1e-6, ftol=1e-6, gtol=1e-8)
         finally:
             bar.close()
         x_fit = np.clip(res.x, var.lower, var.upper)
-        cost_fit = obj.cost(x_fit)
-        if cost_fit > cost_start:           # least_squares keeps the best point; guard anyway
+        cost_fit = cost_of(x_fit)
+        if cost_fit > cost_start:           # both optimizers keep the best point; guard anyway
             x_fit, cost_fit = x0, cost_start
     finally:
         if own_runner:
@@ -287,9 +340,14 @@ def run_calibration(model=None, out="calibration_out", model_out=None, bundles=N
     slack, stiff = var.overrides(x_fit)
     rows_before = sum(r["inside"] for r in before.rows)
     # the written file is what counts: reload it and run its battery
-    provisional = {"objective": _objective_text(pull, margin), "cost_nominal": cost_nominal, "cost_start": cost_start,
+    objective = _objective_text(pull, margin, method)
+    optimizer = (f"scipy.optimize.differential_evolution, popsize {popsize}, {maxiter} generations, seed {seed}, "
+                 "deferred updating, no polish" if method == "evolution" else
+                 "scipy.optimize.least_squares, method trf, bounded; forward-difference Jacobian")
+    provisional = {"objective": objective, "cost_nominal": cost_nominal, "cost_start": cost_start,
                    "cost_fit": cost_fit, "rows_inside_before": int(rows_before), "optimizer": res.message,
-                   "nfev": int(res.nfev), "njev": int(res.njev or 0), "batteries": obj.batteries}
+                   "optimizer_name": optimizer, "nfev": int(res.nfev), "njev": int(getattr(res, "njev", 0) or 0),
+                   "batteries": obj.batteries}
     text = calibrated_model_text(Path(model.source).read_text(), slack, stiff,
                                  _provenance(model, var, x_nominal, x0, x_fit, provisional, bounds))
     model_out.parent.mkdir(parents=True, exist_ok=True)
@@ -318,11 +376,12 @@ def run_calibration(model=None, out="calibration_out", model_out=None, bundles=N
         fitted[name] = entry
     doc = {"rows_inside_before": int(rows_before), "rows_inside_after": int(rows_after), "rows_total": len(before.rows),
            "fitted": fitted, "slack_length": slack, "stiffness": stiff,
-           "objective": _objective_text(pull, margin), "cost_nominal": cost_nominal, "cost_start": cost_start, "cost_fitted": cost_fit,
-           "cost_fitted_file": 0.5 * float(np.sum(obj.residuals_of(x_fit, after.rows) ** 2)),
+           "objective": objective, "method": method, "cost_nominal": cost_nominal, "cost_start": cost_start, "cost_fitted": cost_fit,
+           "cost_fitted_file": (rows_outside_score(after.rows) if method == "evolution"
+                                else 0.5 * float(np.sum(obj.residuals_of(x_fit, after.rows) ** 2))),
            "start_clipped_to_bounds": start_clipped, "bounds": bounds, "pull": pull, "margin": margin, "max_nfev": int(max_nfev),
-           "optimizer": {"status": int(res.status), "message": res.message, "nfev": int(res.nfev), "njev": int(res.njev or 0),
-                         "success": bool(res.success)},
+           "optimizer": {"name": optimizer, "status": int(getattr(res, "status", 0) or 0), "message": str(res.message),
+                         "nfev": int(res.nfev), "njev": int(getattr(res, "njev", 0) or 0), "success": bool(res.success)},
            "batteries": obj.batteries, "wall_s": wall, "execution": plan.describe(), "model_in": model.source,
            "model_out": str(model_out),
            "rows": [{"case": a["case"], "angle_deg": a["angle_deg"], "unit": a["unit"], "lit_min": a["lit_min"], "lit_max": a["lit_max"],
@@ -342,7 +401,10 @@ def _bar(total, enabled):
     return tqdm(total=total, desc="calibration (objective evaluations)", unit="eval", file=sys.stderr, disable=not enabled)
 
 
-def _objective_text(pull, margin=0.0):
+def _objective_text(pull, margin=0.0, method="least_squares"):
+    if method == "evolution":
+        return (f"rows outside their literature range, each counting 1 + {ROW_DISTANCE_WEIGHT:g} x (distance outside / range width, "
+                f"capped at 2); a row that does not converge counts {ROW_FAIL_SCORE:g}")
     inner = f" shrunk by {margin:g} of its width at each end" if margin else ""
     return (f"least squares: sum over battery rows of (distance outside the literature range{inner} / range width)^2 "
             f"(a row that does not converge counts {FAIL_RESIDUAL:g}), plus sum of ({pull:g} * (x - nominal) / scale)^2 "
@@ -357,7 +419,7 @@ def _provenance(model, var, x_nominal, x0, x_fit, info, bounds):
         f"# Copy of {Path(model.source).name} with fitted slack lengths replacing the fitted bundles'",
         "# reference_strain lines (slack = L_ref / (1 + e), L_ref = length with all coordinates zero).",
         f"# Objective: {info['objective']}.",
-        "# Optimizer: scipy.optimize.least_squares, method trf, bounded; forward-difference Jacobian.",
+        f"# Optimizer: {info['optimizer_name']}.",
         f"# Result: {info['optimizer']} nfev {info['nfev']}, njev {info['njev']}, batteries {info['batteries']}.",
         f"# Cost: nominal {info['cost_nominal']:.4g}, start {info['cost_start']:.4g}, fitted {info['cost_fit']:.4g}.",
         f"# rows inside before: {info['rows_inside_before']}",
@@ -418,7 +480,8 @@ def write_calibration_report(doc, out):
     lines = ["# Calibration of ligament parameters against the battery\n",
              f"Start model `{Path(doc['model_in']).name}`, calibrated model `{doc['model_out']}`.\n",
              f"Objective: {doc['objective']}.\n",
-             f"Optimizer: {doc['optimizer']['message']} (nfev {doc['optimizer']['nfev']}, njev {doc['optimizer']['njev']}, "
+             f"Optimizer: {doc['optimizer']['name']}: {doc['optimizer']['message']} "
+             f"(nfev {doc['optimizer']['nfev']}, njev {doc['optimizer']['njev']}, "
              f"{doc['batteries']} batteries, budget max_nfev {doc['max_nfev']}); wall time {doc['wall_s']:.1f} s ({doc['execution']}).\n",
              f"**Rows inside the literature ranges: {doc['rows_inside_before']} before, {doc['rows_inside_after']} after "
              f"(of {doc['rows_total']}).** Cost {doc['cost_nominal']:.4g} (nominal) -> {doc['cost_fitted_file']:.4g} (calibrated file).\n"]

@@ -81,7 +81,8 @@ def cmd_calibrate(args):
     model = _model(args)
     doc = run_calibration(model, out=args.out, model_out=args.model_out, bundles=_csv(args.bundles) if args.bundles else None,
                           fit_stiffness=args.fit_stiffness, bounds=args.bounds, pull=args.pull, max_nfev=args.max_nfev, margin=args.margin,
-                          plan=plan, progress=not args.no_progress)
+                          plan=plan, progress=not args.no_progress, method=args.method, maxiter=args.maxiter,
+                          popsize=args.popsize, seed=args.seed)
     print(f"rows inside the literature ranges: {doc['rows_inside_before']} before, {doc['rows_inside_after']} after "
           f"(of {doc['rows_total']}); cost {doc['cost_nominal']:.4g} -> {doc['cost_fitted_file']:.4g}; "
           f"calibrated model {doc['model_out']}; report {args.out}/calibration_report.md")
@@ -122,8 +123,15 @@ def add_study_commands(subparsers):
     ca.add_argument("--model-out", default=None, help="calibrated model file (default models/calibrated_knee.toml)")
     ca.add_argument("--bundles", default=None, help="comma-separated bundles to fit (default: those with reference_strain in the model file)")
     ca.add_argument("--fit-stiffness", action="store_true", help="also fit the stiffness of the same bundles")
-    ca.add_argument("--bounds", choices=("table1", "strain"), default="table1",
-                    help="table1: +/-10%% reference strain intersected with Table 1 slack ranges where compatible; strain: +/-10%% only")
+    ca.add_argument("--bounds", choices=("table1", "strain", "neighbourhood"), default="table1",
+                    help="table1: +/-10%% reference strain intersected with Table 1 slack ranges where compatible; strain: +/-10%% only; "
+                         "neighbourhood: nominal +/-6%% strain, at most +10%%, at least -15%%")
+    ca.add_argument("--method", choices=("least_squares", "evolution"), default="least_squares",
+                    help="least_squares: distance outside the ranges (+ pull); evolution: differential evolution on the "
+                         "number of rows outside (with a distance tie-breaker)")
+    ca.add_argument("--maxiter", type=int, default=20, help="evolution: generations (default 20)")
+    ca.add_argument("--popsize", type=int, default=8, help="evolution: population per variable (default 8)")
+    ca.add_argument("--seed", type=int, default=1, help="evolution: random seed (default 1)")
     ca.add_argument("--pull", type=float, default=0.05, help="weight of the pull towards nominal values (per 1%% strain)")
     ca.add_argument("--margin", type=float, default=0.0, help="shrink each literature range by this fraction of its width "
                                                               "at both ends in the objective (default 0)")

@@ -68,3 +68,26 @@ def test_calibration_improves_a_perturbed_model(model, tmp_path):
     assert "# CALIBRATED" in text and f"rows inside after: {doc['rows_inside_after']} of" in text
     assert "Objective: least squares" in text
     assert np.isfinite(doc["cost_fitted_file"])
+
+
+def test_rows_outside_score():
+    from knee_fmu.studies.calibration import rows_outside_score
+
+    rows = [{"inside": True, "model": 5.0, "lit_min": 1.0, "lit_max": 9.0},
+            {"inside": False, "model": 11.0, "lit_min": 1.0, "lit_max": 9.0},      # 1 + 0.2 * 0.25
+            {"inside": False, "model": None, "lit_min": 1.0, "lit_max": 3.0}]      # did not converge: 2
+    assert rows_outside_score(rows) == pytest.approx(1.05 + 2.0)
+
+
+def test_evolution_method_keeps_bounds_and_does_not_get_worse(model, tmp_path):
+    var = Variables(model, BUNDLES)
+    slack, _ = var.overrides(var.strain_nominal + 0.03)
+    perturbed = model.with_overrides(slack_length=slack)
+    doc = run_calibration(perturbed, out=tmp_path, model_out=tmp_path / "cal.toml", bundles=BUNDLES, bounds="neighbourhood",
+                          method="evolution", maxiter=1, popsize=2, plan=plan_execution("serial"), progress=False)
+    assert doc["cost_fitted"] <= doc["cost_start"]
+    assert doc["rows_inside_after"] >= doc["rows_inside_before"] or doc["cost_fitted"] < doc["cost_start"]
+    for name, e in doc["fitted"].items():
+        assert e["lower"] - 1e-12 <= e["fitted"] <= e["upper"] + 1e-12, name
+        assert e["upper"] <= 0.10 + 1e-12          # never tauter than the physiological limit
+    assert "differential_evolution" in (tmp_path / "cal.toml").read_text()
