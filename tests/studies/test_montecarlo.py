@@ -72,7 +72,9 @@ def test_serial_equals_pool_equals_dask(three_modes):
         assert rs[i]["params"] == rp[i]["params"] == rd[i]["params"]
         assert rs[i]["outcomes"] == rp[i]["outcomes"] == rd[i]["outcomes"]     # bit for bit
         assert rs[i]["status"] == rp[i]["status"] == rd[i]["status"]
-    assert ds["pearson_r"] == dp["pearson_r"] == dd["pearson_r"]
+    # identical to the bit; an outcome that does not vary over the samples has r = NaN in every mode
+    np.testing.assert_array_equal(np.array(ds["pearson_r"], float), np.array(dp["pearson_r"], float))
+    np.testing.assert_array_equal(np.array(ds["pearson_r"], float), np.array(dd["pearson_r"], float))
     assert len({rp[i]["pid"] for i in range(N)} | {rs[0]["pid"]}) > 1
 
 
@@ -94,7 +96,7 @@ def test_resume_recomputes_nothing_and_extends(model, three_modes):
     doc, rows, d = three_modes["serial"]
     again = run_monte_carlo(model, n=N, seed=3, out=d, plan=plan_execution("serial"), parameters=PARAMS, progress=False, plots=False)
     assert again["samples_computed_this_run"] == 0
-    assert again["pearson_r"] == doc["pearson_r"]
+    np.testing.assert_array_equal(np.array(again["pearson_r"], float), np.array(doc["pearson_r"], float))
     with pytest.raises(StudyError, match="different study"):
         run_monte_carlo(model, n=N, seed=4, out=d, plan=plan_execution("serial"), parameters=PARAMS, progress=False, plots=False)
 
