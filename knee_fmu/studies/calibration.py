@@ -84,20 +84,27 @@ def row_residuals(rows, margin=0.0):
     return np.array(out, float)
 
 
-def rows_outside_score(rows):
-    """The evolution method's objective: rows outside their literature range, with a distance tie-breaker."""
+def rows_outside_score(rows, weights=None):
+    """The evolution method's objective: rows outside their literature range, with a distance tie-breaker.
+
+    weights: {case prefix: weight} multiplying the rows whose case starts with the prefix (default 1).
+    """
     if rows is None:
         return 1e3
     score = 0.0
     for r in rows:
         if r["inside"]:
             continue
+        w = 1.0
+        for prefix, value in (weights or {}).items():
+            if r["case"].startswith(prefix):
+                w = value
         if r["model"] is None:
-            score += ROW_FAIL_SCORE
+            score += w * ROW_FAIL_SCORE
             continue
         width = max(r["lit_max"] - r["lit_min"], 1e-12)
         dist = (r["lit_min"] - r["model"]) if r["model"] < r["lit_min"] else (r["model"] - r["lit_max"])
-        score += 1.0 + ROW_DISTANCE_WEIGHT * min(dist / width, 2.0)
+        score += w * (1.0 + ROW_DISTANCE_WEIGHT * min(dist / width, 2.0))
     return score
 
 
@@ -246,7 +253,7 @@ def default_calibrated_path():
 
 def run_calibration(model=None, out="calibration_out", model_out=None, bundles=None, fit_stiffness=False, bounds="table1",
                     pull=PULL_WEIGHT, max_nfev=25, margin=0.0, plan: ExecutionPlan | None = None, progress=True, runner: Runner | None = None,
-                    method="least_squares", maxiter=20, popsize=8, seed=1):
+                    method="least_squares", maxiter=20, popsize=8, seed=1, row_weights=None):
     """Fit slack lengths (and optionally stiffness) so that the battery falls inside the literature ranges.
 
     Args:
@@ -260,6 +267,7 @@ def run_calibration(model=None, out="calibration_out", model_out=None, bundles=N
             differential_evolution on :func:`rows_outside_score` (rows outside their ranges, with a
             distance tie-breaker), ``maxiter`` generations of ``popsize`` x n_variables batteries,
             evaluated in parallel on the study's runner; seeded, so reproducible.
+        row_weights: evolution only: {case prefix: weight} for the rows outside (e.g. passive_contact: 10).
         model_out: calibrated model file (default ``models/calibrated_knee.toml``).
     Writes ``OUT/calibration.json``, ``OUT/calibration_report.md`` and the model file.
     """
@@ -298,8 +306,8 @@ def run_calibration(model=None, out="calibration_out", model_out=None, bundles=N
         before = run_battery(model)
         obj.n_rows = len(before.rows)
         if method == "evolution":
-            cost_of = lambda x: rows_outside_score(obj._rows([x])[0])    # noqa: E731
-            cost_nominal = rows_outside_score(before.rows)
+            cost_of = lambda x: rows_outside_score(obj._rows([x])[0], row_weights)    # noqa: E731
+            cost_nominal = rows_outside_score(before.rows, row_weights)
         else:
             cost_of = obj.cost
             cost_nominal = 0.5 * float(np.sum(obj.residuals_of(x_nominal, before.rows) ** 2))
@@ -340,7 +348,7 @@ def run_calibration(model=None, out="calibration_out", model_out=None, bundles=N
     slack, stiff = var.overrides(x_fit)
     rows_before = sum(r["inside"] for r in before.rows)
     # the written file is what counts: reload it and run its battery
-    objective = _objective_text(pull, margin, method)
+    objective = _objective_text(pull, margin, method, row_weights)
     optimizer = (f"scipy.optimize.differential_evolution, popsize {popsize}, {maxiter} generations, seed {seed}, "
                  "deferred updating, no polish" if method == "evolution" else
                  "scipy.optimize.least_squares, method trf, bounded; forward-difference Jacobian")
@@ -377,7 +385,8 @@ def run_calibration(model=None, out="calibration_out", model_out=None, bundles=N
     doc = {"rows_inside_before": int(rows_before), "rows_inside_after": int(rows_after), "rows_total": len(before.rows),
            "fitted": fitted, "slack_length": slack, "stiffness": stiff,
            "objective": objective, "method": method, "cost_nominal": cost_nominal, "cost_start": cost_start, "cost_fitted": cost_fit,
-           "cost_fitted_file": (rows_outside_score(after.rows) if method == "evolution"
+           "row_weights": dict(row_weights or {}),
+           "cost_fitted_file": (rows_outside_score(after.rows, row_weights) if method == "evolution"
                                 else 0.5 * float(np.sum(obj.residuals_of(x_fit, after.rows) ** 2))),
            "start_clipped_to_bounds": start_clipped, "bounds": bounds, "pull": pull, "margin": margin, "max_nfev": int(max_nfev),
            "optimizer": {"name": optimizer, "status": int(getattr(res, "status", 0) or 0), "message": str(res.message),
@@ -401,10 +410,11 @@ def _bar(total, enabled):
     return tqdm(total=total, desc="calibration (objective evaluations)", unit="eval", file=sys.stderr, disable=not enabled)
 
 
-def _objective_text(pull, margin=0.0, method="least_squares"):
+def _objective_text(pull, margin=0.0, method="least_squares", row_weights=None):
     if method == "evolution":
+        weights = "".join(f"; rows {p}* weighted {w:g}" for p, w in (row_weights or {}).items())
         return (f"rows outside their literature range, each counting 1 + {ROW_DISTANCE_WEIGHT:g} x (distance outside / range width, "
-                f"capped at 2); a row that does not converge counts {ROW_FAIL_SCORE:g}")
+                f"capped at 2); a row that does not converge counts {ROW_FAIL_SCORE:g}{weights}")
     inner = f" shrunk by {margin:g} of its width at each end" if margin else ""
     return (f"least squares: sum over battery rows of (distance outside the literature range{inner} / range width)^2 "
             f"(a row that does not converge counts {FAIL_RESIDUAL:g}), plus sum of ({pull:g} * (x - nominal) / scale)^2 "

@@ -74,6 +74,19 @@ def cmd_sobol(args):
     return 0
 
 
+def _row_weights(items):
+    weights = {}
+    for item in items:
+        prefix, sep, value = item.partition("=")
+        try:
+            weights[prefix] = float(value)
+        except ValueError:
+            raise StudyError(f"--row-weight {item!r}: must be PREFIX=NUMBER, e.g. passive_contact=10") from None
+        if not sep or not prefix or weights[prefix] <= 0:
+            raise StudyError(f"--row-weight {item!r}: must be PREFIX=NUMBER with a positive number")
+    return weights
+
+
 def cmd_calibrate(args):
     from .calibration import run_calibration
 
@@ -82,7 +95,7 @@ def cmd_calibrate(args):
     doc = run_calibration(model, out=args.out, model_out=args.model_out, bundles=_csv(args.bundles) if args.bundles else None,
                           fit_stiffness=args.fit_stiffness, bounds=args.bounds, pull=args.pull, max_nfev=args.max_nfev, margin=args.margin,
                           plan=plan, progress=not args.no_progress, method=args.method, maxiter=args.maxiter,
-                          popsize=args.popsize, seed=args.seed)
+                          popsize=args.popsize, seed=args.seed, row_weights=_row_weights(args.row_weight))
     print(f"rows inside the literature ranges: {doc['rows_inside_before']} before, {doc['rows_inside_after']} after "
           f"(of {doc['rows_total']}); cost {doc['cost_nominal']:.4g} -> {doc['cost_fitted_file']:.4g}; "
           f"calibrated model {doc['model_out']}; report {args.out}/calibration_report.md")
@@ -132,6 +145,8 @@ def add_study_commands(subparsers):
     ca.add_argument("--maxiter", type=int, default=20, help="evolution: generations (default 20)")
     ca.add_argument("--popsize", type=int, default=8, help="evolution: population per variable (default 8)")
     ca.add_argument("--seed", type=int, default=1, help="evolution: random seed (default 1)")
+    ca.add_argument("--row-weight", action="append", default=[], metavar="PREFIX=W",
+                    help="evolution: weight W for rows whose case starts with PREFIX (repeatable), e.g. passive_contact=10")
     ca.add_argument("--pull", type=float, default=0.05, help="weight of the pull towards nominal values (per 1%% strain)")
     ca.add_argument("--margin", type=float, default=0.0, help="shrink each literature range by this fraction of its width "
                                                               "at both ends in the objective (default 0)")

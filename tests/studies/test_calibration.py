@@ -91,3 +91,13 @@ def test_evolution_method_keeps_bounds_and_does_not_get_worse(model, tmp_path):
         assert e["lower"] - 1e-12 <= e["fitted"] <= e["upper"] + 1e-12, name
         assert e["upper"] <= 0.10 + 1e-12          # never tauter than the physiological limit
     assert "differential_evolution" in (tmp_path / "cal.toml").read_text()
+
+
+def test_row_weights_scale_selected_rows():
+    from knee_fmu.studies.calibration import rows_outside_score
+
+    rows = [{"case": "passive_contact_medial", "inside": False, "model": 0.0, "lit_min": 0.5, "lit_max": 0.7},
+            {"case": "anterior_100N", "inside": False, "model": 1.0, "lit_min": 2.0, "lit_max": 9.0}]
+    plain = rows_outside_score(rows)
+    weighted = rows_outside_score(rows, {"passive_contact": 10.0})
+    assert weighted - plain == pytest.approx(9.0 * (1.0 + 0.2 * 2.0))    # distance 2.5 widths, capped at 2

@@ -8,8 +8,13 @@ from knee_fmu.equilibrium import residual
 
 
 def test_jacobian_matches_finite_differences(model, unloaded_30):
+    # loose: a face entering contact within the finite-difference step makes the difference quotient
+    # jump (the exact Jacobian is checked to round-off against the numpy reference below)
     err, scale = check_jacobian(model, unloaded_30.q, model.quadriceps_tone, step=1e-8)
-    assert err < 2e-3 * scale
+    assert err < 1e-2 * scale
+    loaded = solve_equilibrium(model, unloaded_30.q[0], load=TibiaLoad(force=(100.0, 0.0, 0.0)), warm_start=unloaded_30)
+    err, scale = check_jacobian(model, loaded.q, model.quadriceps_tone, TibiaLoad(force=(100.0, 0.0, 0.0)), step=1e-8)
+    assert err < 1e-2 * scale
 
 
 def test_residual_vanishes_at_solution(model, unloaded_30):
