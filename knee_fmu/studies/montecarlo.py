@@ -470,10 +470,7 @@ def write_mc_plots(doc, rows, nominal_battery, model, out, bar_angle_deg=0):
         axes[-1].set_xticks(np.arange(len(params)), labels, rotation=90, fontsize=7)
         fig.suptitle(f"Sensitivity of {title} to ligament properties (sl = slack length, k = stiffness), "
                      f"{doc['samples_done']} samples")
-        fig.tight_layout()
-        files.append(out / fname)
-        fig.savefig(files[-1], dpi=110)
-        plt.close(fig)
+        files.append(_save(plt, fig, out / fname))
     # every outcome x parameter
     fig, ax = plt.subplots(figsize=(max(8, 0.28 * len(params) + 4), max(6, 0.2 * len(outs) + 2)))
     im = ax.imshow(np.nan_to_num(r), cmap="RdBu_r", vmin=-1, vmax=1, aspect="auto")
@@ -484,10 +481,7 @@ def write_mc_plots(doc, rows, nominal_battery, model, out, bar_angle_deg=0):
     ax.set_yticks(np.arange(len(outs)), outs, fontsize=6)
     fig.colorbar(im, ax=ax, label="Pearson r (dot: p < 0.05 and |r| > 0.5)")
     ax.set_title("Pearson r, outcome x parameter")
-    fig.tight_layout()
-    files.append(out / "mc_r_heatmap.png")
-    fig.savefig(files[-1], dpi=110)
-    plt.close(fig)
+    files.append(_save(plt, fig, out / "mc_r_heatmap.png"))
     usable = [row for _, row in sorted(rows.items()) if row["status"] != "failed"]
     files.append(_laxity_bands(plt, usable, nominal_battery, out))
     files.append(_passive_bands(plt, usable, nominal_battery, model, out))
@@ -526,8 +520,12 @@ def _laxity_bands(plt, usable, nominal_battery, out):
                 ax.set_xlabel("flexion (deg)")
     axes[0, 0].legend(fontsize=7)
     fig.suptitle(f"Laxity over {len(usable)} Monte Carlo samples against the literature ranges")
+    return _save(plt, fig, out / "mc_laxity_bands.png")
+
+
+def _save(plt, fig, path):
+    """Lay out, write (PNG, 110 dpi) and close a figure; returns its path."""
     fig.tight_layout()
-    path = out / "mc_laxity_bands.png"
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
@@ -574,11 +572,7 @@ def _passive_bands(plt, usable, nominal_battery, model, out):
         ax.set(xlabel="flexion (deg)", title=title)
         ax.legend(fontsize=6)
     fig.suptitle(f"Passive flexion over {len(usable)} Monte Carlo samples (bands), nominal model (line), literature (markers, gold)")
-    fig.tight_layout()
-    path = out / "mc_passive_bands.png"
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(plt, fig, out / "mc_passive_bands.png")
 
 
 __all__ = ["run_monte_carlo", "draw_samples", "apply_parameters", "all_parameter_names", "battery_outcomes",
