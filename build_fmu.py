@@ -624,9 +624,8 @@ def build_one(spec: FmuSpec, out: Path, source: Path = HERE) -> Path:
     else:
         xml = postprocess_model_description(xml, metadata, extra)
     _rewrite_zip_member(dest, "modelDescription.xml", xml)
-    if spec.fmi != 3:
-        from knee_fmu.fmu.wrapper import install_wrapper  # patched pythonfmu (FMI 2.0) wrapper: docs/fmu_exit.md
-        install_wrapper(dest, spec.name)
+    from knee_fmu.fmu.wrapper import FMI2, FMI3, install_wrapper  # patched pythonfmu/pythonfmu3 wrappers: docs/fmu_exit.md
+    install_wrapper(dest, spec.name, source=FMI3 if spec.fmi == 3 else FMI2)
     return dest
 
 

@@ -1,7 +1,7 @@
 #!/usr/bin/env python
 """Exit matrix: does a host process that ran the FMUs exit cleanly? N runs of each host scenario, one table.
 
-    python tools/exit_matrix.py                       # builds KneeModel.fmu + RigidLimbGait.fmu, 20 runs each
+    python tools/exit_matrix.py                       # builds the FMUs, 20 runs each
     python tools/exit_matrix.py --fmu-dir dist --runs 5 --only c_host fmpy_1
 
 Scenarios (each run is a fresh process that extracts the FMU anew, steps it, frees it and exits normally):
@@ -9,6 +9,8 @@ Scenarios (each run is a fresh process that extracts the FMU anew, steps it, fre
 - c_host: tests/hosts/fmi2_host.c (built with the system C compiler), libpython preloaded, 10 steps;
 - fmpy_1, fmpy_3: fmpy FMU2Slave with 1 / 3 KneeModel instances (each from its own extraction), 10 steps each;
 - simulate_twice: fmpy.simulate_fmu twice in one process (10 steps each, flexion and quadriceps inputs);
+- fmi3_simulate: fmpy.simulate_fmu of KneeModel3.fmu (FMI 3.0) with its default inputs, 5 steps; simulate_fmu
+  leaves the library loaded at exit;
 - libcosim: libcosimpy with RigidLimbGait and KneeModel connected as in cosim_examples/gait_system.toml, 10 steps.
 
 A run is clean when its exit status is 0, it printed its completion line and its stderr has no crash report
@@ -37,7 +39,7 @@ SYSTEM = ROOT / "cosim_examples" / "gait_system.toml"
 DONE = "EXIT-MATRIX-DONE"
 CRASH = re.compile(r"corrupted|double free|free\(\)|malloc\(\)|munmap_chunk|Segmentation fault|Aborted|core dumped|"
                    r"Fatal Python error|invalid pointer", re.I)
-SCENARIOS = ("c_host", "fmpy_1", "fmpy_3", "simulate_twice", "libcosim")
+SCENARIOS = ("c_host", "fmpy_1", "fmpy_3", "simulate_twice", "fmi3_simulate", "libcosim")
 
 FMPY_INSTANCES = r'''
 import sys
@@ -76,6 +78,14 @@ for _ in range(2):
     res = simulate_fmu(sys.argv[1], stop_time=0.01, step_size=1e-3, input=signals,
                        output=["tibia.internal_rotation", "contact.medial.force", "ligament.aACL.force"])
     print(len(res), res["contact.medial.force"][-1])
+print("EXIT-MATRIX-DONE")
+'''
+
+SIMULATE_DEFAULTS = r'''
+import sys
+from fmpy import simulate_fmu
+res = simulate_fmu(sys.argv[1], stop_time=0.05, step_size=0.01)
+print(len(res), res["tibia.internal_rotation"][-1])
 print("EXIT-MATRIX-DONE")
 '''
 
@@ -163,6 +173,8 @@ def run_once(scenario: str, fmus: dict, host: Path | None, work: Path) -> dict:
             return _run([sys.executable, "-c", FMPY_INSTANCES, str(fmus["KneeModel"]), scenario[-1]], env=env, cwd=tmp)
         if scenario == "simulate_twice":
             return _run([sys.executable, "-c", SIMULATE_TWICE, str(fmus["KneeModel"])], env=env, cwd=tmp)
+        if scenario == "fmi3_simulate":  # KneeModel3 (FMI 3.0): simulate_fmu leaves its library loaded at exit
+            return _run([sys.executable, "-c", SIMULATE_DEFAULTS, str(fmus["KneeModel3"])], env=env, cwd=tmp)
         if scenario == "libcosim":
             return _run([sys.executable, "-c", LIBCOSIM, str(fmus["RigidLimbGait"]), str(fmus["KneeModel"]), str(SYSTEM)],
                         env=env, cwd=tmp)
@@ -175,6 +187,8 @@ def skip_reason(scenario: str, fmus: dict, host: Path | None) -> str | None:
             return "no C compiler"
         if libpython() is None:
             return "this Python has no shared libpython to preload"
+    if scenario == "fmi3_simulate" and "KneeModel3" not in fmus:
+        return "KneeModel3.fmu not built (pythonfmu3 not installed?)"
     if scenario == "libcosim":
         try:
             import libcosimpy  # noqa: F401

@@ -12,9 +12,14 @@ headers (stable ABI, ``Py_LIMITED_API`` 3.10, so the binary works with any CPyth
 under a key hashed from everything that goes into it. pythonfmu (NTNU-IHB/PythonFMU) is MIT-licensed; its license text and the
 patch travel in the FMU under ``documentation/pythonfmu-wrapper/``.
 
-    from knee_fmu.fmu.wrapper import build_patched_wrapper, install_wrapper
+pythonfmu3 0.3.4 (FMI 3.0; stephensmith25/PythonFMU3, MIT) carries the same interpreter-lifetime code and aborts its
+host at exit the same way (with fmpy's ``simulate_fmu``, 4 of 6 runs: "corrupted double-linked list", status 134).
+Its sdist ships its C++ sources, so ``FMI3`` builds its export library the same way with ``wrapper3_patches/``.
+
+    from knee_fmu.fmu.wrapper import FMI3, build_patched_wrapper, install_wrapper
     so = build_patched_wrapper()                         # Path of the cached .so (built once)
     install_wrapper("dist/KneeModel.fmu", "KneeModel")   # replaces binaries/linux64/KneeModel.so in the FMU
+    install_wrapper("dist/KneeModel3.fmu", "KneeModel3", source=FMI3)   # binaries/x86_64-linux/KneeModel3.so
 
 Linux x86_64 only: on other platforms ``install_wrapper`` leaves the FMU as pythonfmu built it and returns None.
 """
@@ -32,20 +37,55 @@ import sys
 import tarfile
 import tempfile
 import zipfile
+from dataclasses import dataclass
 from pathlib import Path
 
 from ..errors import KneeFmuError
 
-PYTHONFMU_RUNTIME = "0.7.0"  # the pythonfmu whose Python side the patched wrapper talks to
-SOURCE_VERSION = "0.6.9"      # the last pythonfmu sdist that contains the wrapper's C++ sources
-SOURCE_SDIST = f"pythonfmu-{SOURCE_VERSION}.tar.gz"
-SOURCE_SHA256 = "13eab981d3c86704ab19b35ebcee9347b2dcc378bbe8d0b43c9ae1fe35bc9fa7"
-SOURCE_TREE = f"pythonfmu-{SOURCE_VERSION}/pythonfmu/pythonfmu-export"
-SOURCE_LICENSE = f"pythonfmu-{SOURCE_VERSION}/LICENSE"
-PATCHES = Path(__file__).resolve().parent / "wrapper_patches"
 PY_LIMITED_API = "0x030A0000"
 LIBRARY = "libpythonfmu-export.so"
-RECIPE = 1  # bump when the build steps below change in a way the key does not see
+RECIPE = 2  # bump when the build steps below change in a way the key does not see
+
+
+@dataclass(frozen=True)
+class WrapperSource:
+    """One pythonfmu flavour's export library: its published C++ sources, the project's patches, its place in an FMU.
+
+    package: the distribution (pythonfmu, pythonfmu3); runtime: the installed version whose Python side the library
+    serves; version, sha256: the source distribution that holds the C++ sources; patches: folder of ``*.patch``;
+    platform: the FMU's binaries folder (and upstream's CMake output folder) for Linux x86_64; cmake_args: extra
+    configure arguments; fmi: 2 or 3.
+    """
+    package: str
+    runtime: str
+    version: str
+    sha256: str
+    patches: Path
+    platform: str
+    cmake_args: tuple = ()
+    fmi: int = 2
+
+    @property
+    def sdist(self) -> str:
+        return f"{self.package}-{self.version}.tar.gz"
+
+    @property
+    def tree(self) -> str:
+        return f"{self.package}-{self.version}/{self.package}/pythonfmu-export"
+
+    @property
+    def license(self) -> str:
+        return f"{self.package}-{self.version}/LICENSE"
+
+
+_HERE = Path(__file__).resolve().parent
+#: pythonfmu (FMI 2.0): the 0.6.9 sources (the last sdist with them) for the 0.7.0 runtime, stable ABI 3.10
+FMI2 = WrapperSource("pythonfmu", "0.7.0", "0.6.9", "13eab981d3c86704ab19b35ebcee9347b2dcc378bbe8d0b43c9ae1fe35bc9fa7",
+                     _HERE / "wrapper_patches", "linux64",
+                     ("-DUSE_PYTHON_SABI=OFF", f"-DCMAKE_CXX_FLAGS=-DPy_LIMITED_API={PY_LIMITED_API}"))
+#: pythonfmu3 (FMI 3.0): its 0.3.4 sdist carries its sources (upstream's CMake defines Py_LIMITED_API itself)
+FMI3 = WrapperSource("pythonfmu3", "0.3.4", "0.3.4", "aed8b87de9598b6653f2bbac37453db1e911de75f1bbce471c2df9526a9d6471",
+                     _HERE / "wrapper3_patches", "x86_64-linux", fmi=3)
 
 
 class WrapperBuildError(KneeFmuError, RuntimeError):
@@ -61,12 +101,12 @@ def default_cache_dir() -> Path:
 
 
 def supported() -> bool:
-    """The platform the patched wrapper is built for (binaries/linux64)."""
+    """The platform the patched wrappers are built for (Linux x86_64)."""
     return sys.platform.startswith("linux") and platform.machine() in ("x86_64", "AMD64")
 
 
-def patch_files() -> list[Path]:
-    return sorted(PATCHES.glob("*.patch"))
+def patch_files(source: WrapperSource = FMI2) -> list[Path]:
+    return sorted(source.patches.glob("*.patch"))
 
 
 def _tool(name: str) -> str:
@@ -84,14 +124,14 @@ def _compiler_id() -> str:
     return f"{cxx}: {out.splitlines()[0] if out else '?'}"
 
 
-def build_key() -> str:
+def build_key(source: WrapperSource = FMI2) -> str:
     """Hash of what goes into the binary: sources, patches, recipe, compiler, Python major.minor, platform."""
     h = hashlib.sha256()
-    parts = [SOURCE_SHA256, PY_LIMITED_API, str(RECIPE), _compiler_id(), f"{sys.version_info[0]}.{sys.version_info[1]}",
-             platform.machine(), sys.platform]
+    parts = [source.package, source.sha256, *source.cmake_args, str(RECIPE), _compiler_id(),
+             f"{sys.version_info[0]}.{sys.version_info[1]}", platform.machine(), sys.platform]
     for part in parts:
         h.update(part.encode() + b"\0")
-    for patch in patch_files():
+    for patch in patch_files(source):
         h.update(patch.name.encode() + b"\0" + patch.read_bytes() + b"\0")
     return h.hexdigest()
 
@@ -100,114 +140,115 @@ def _sha256(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
-def fetch_sources(cache_dir: Path, quiet: bool = True) -> Path:
-    """The pythonfmu sdist with the wrapper sources, from the cache or with pip; checked against SOURCE_SHA256."""
+def fetch_sources(cache_dir: Path, quiet: bool = True, source: WrapperSource = FMI2) -> Path:
+    """The source distribution with the wrapper sources, from the cache or with pip; checked against its SHA-256."""
     cache_dir.mkdir(parents=True, exist_ok=True)
-    sdist = cache_dir / SOURCE_SDIST
-    if sdist.is_file() and _sha256(sdist) == SOURCE_SHA256:
+    sdist = cache_dir / source.sdist
+    if sdist.is_file() and _sha256(sdist) == source.sha256:
         return sdist
     with tempfile.TemporaryDirectory(prefix="pythonfmu_sdist_") as tmp:
-        cmd = [sys.executable, "-m", "pip", "download", f"pythonfmu=={SOURCE_VERSION}", "--no-binary", ":all:", "--no-deps",
-               "--dest", tmp]
+        cmd = [sys.executable, "-m", "pip", "download", f"{source.package}=={source.version}", "--no-binary", ":all:",
+               "--no-deps", "--dest", tmp]
         proc = subprocess.run(cmd, capture_output=True, text=True)
-        got = Path(tmp) / SOURCE_SDIST
+        got = Path(tmp) / source.sdist
         if proc.returncode != 0 or not got.is_file():
-            raise WrapperBuildError(f"pip could not download the pythonfmu {SOURCE_VERSION} source distribution "
+            raise WrapperBuildError(f"pip could not download the {source.package} {source.version} source distribution "
                                     f"({' '.join(cmd)}):\n{proc.stdout[-2000:]}\n{proc.stderr[-2000:]}")
         digest = _sha256(got)
-        if digest != SOURCE_SHA256:
-            raise WrapperBuildError(f"{SOURCE_SDIST}: SHA-256 {digest}, expected {SOURCE_SHA256}")
+        if digest != source.sha256:
+            raise WrapperBuildError(f"{source.sdist}: SHA-256 {digest}, expected {source.sha256}")
         shutil.copyfile(got, sdist)
     if not quiet:
-        print(f"fetched {SOURCE_SDIST} (sha256 {SOURCE_SHA256[:12]}...)")
+        print(f"fetched {source.sdist} (sha256 {source.sha256[:12]}...)")
     return sdist
 
 
-def _extract(sdist: Path, dest: Path) -> Path:
+def _extract(sdist: Path, dest: Path, source: WrapperSource) -> Path:
     """The wrapper's source tree and the license, out of the sdist, into dest."""
     with tarfile.open(sdist) as tar:
-        members = [m for m in tar.getmembers() if (m.name == SOURCE_LICENSE or m.name.startswith(SOURCE_TREE + "/"))
+        members = [m for m in tar.getmembers() if (m.name == source.license or m.name.startswith(source.tree + "/"))
                    and (m.isfile() or m.isdir()) and ".." not in Path(m.name).parts and not m.name.startswith("/")]
         if hasattr(tarfile, "data_filter"):
             tar.extractall(dest, members=members, filter="data")
         else:
             tar.extractall(dest, members=members)
-    tree = dest / SOURCE_TREE
+    tree = dest / source.tree
     if not (tree / "CMakeLists.txt").is_file():
-        raise WrapperBuildError(f"{SOURCE_SDIST} has no {SOURCE_TREE}/CMakeLists.txt")
+        raise WrapperBuildError(f"{source.sdist} has no {source.tree}/CMakeLists.txt")
     return tree
 
 
-def _apply(tree: Path, patch: Path):
+def _apply(tree: Path, patch: Path, source: WrapperSource):
     if shutil.which("patch"):
         cmd = [_tool("patch"), "-p1", "--forward", "--batch", "-i", str(patch)]
     else:
         cmd = [_tool("git"), "apply", "-p1", str(patch)]
     proc = subprocess.run(cmd, cwd=tree, capture_output=True, text=True)
     if proc.returncode != 0:
-        raise WrapperBuildError(f"{patch.name} does not apply to the pythonfmu {SOURCE_VERSION} sources:\n{proc.stdout}{proc.stderr}")
+        raise WrapperBuildError(f"{patch.name} does not apply to the {source.package} {source.version} sources:\n"
+                                f"{proc.stdout}{proc.stderr}")
 
 
-def _cmake(tree: Path, build: Path, quiet: bool) -> Path:
+def _cmake(tree: Path, build: Path, quiet: bool, source: WrapperSource) -> Path:
     cmake = _tool("cmake")
-    configure = [cmake, "-S", str(tree), "-B", str(build), "-DCMAKE_BUILD_TYPE=Release", "-DUSE_PYTHON_SABI=OFF",
-                 f"-DPython3_EXECUTABLE={sys.executable}", f"-DCMAKE_CXX_FLAGS=-DPy_LIMITED_API={PY_LIMITED_API}"]
+    configure = [cmake, "-S", str(tree), "-B", str(build), "-DCMAKE_BUILD_TYPE=Release",
+                 f"-DPython3_EXECUTABLE={sys.executable}", *source.cmake_args]
     for cmd in (configure, [cmake, "--build", str(build), "--config", "Release", "-j", "2"]):
         proc = subprocess.run(cmd, capture_output=True, text=True)
         if not quiet:
             print(proc.stdout[-4000:])
         if proc.returncode != 0:
             raise WrapperBuildError(f"{' '.join(cmd)} failed ({proc.returncode}):\n{proc.stdout[-4000:]}\n{proc.stderr[-4000:]}")
-    # upstream's CMakeLists writes the library to <tree>/../resources/binaries/linux64
-    built = tree.parent / "resources" / "binaries" / "linux64" / LIBRARY
+    # upstream's CMakeLists writes the library to <tree>/../resources/binaries/<platform>
+    built = tree.parent / "resources" / "binaries" / source.platform / LIBRARY
     if not built.is_file():
         raise WrapperBuildError(f"the CMake build did not produce {built}")
     return built
 
 
-def _check_runtime():
+def _check_runtime(source: WrapperSource):
     try:
-        installed = importlib.metadata.version("pythonfmu")
+        installed = importlib.metadata.version(source.package)
     except importlib.metadata.PackageNotFoundError:
-        raise WrapperBuildError(f"pythonfmu {PYTHONFMU_RUNTIME} is not installed") from None
-    if installed != PYTHONFMU_RUNTIME:
-        raise WrapperBuildError(f"pythonfmu {installed} is installed; the patched wrapper is for {PYTHONFMU_RUNTIME}")
+        raise WrapperBuildError(f"{source.package} {source.runtime} is not installed") from None
+    if installed != source.runtime:
+        raise WrapperBuildError(f"{source.package} {installed} is installed; the patched wrapper is for {source.runtime}")
 
 
-def build_patched_wrapper(cache_dir: str | Path | None = None, quiet: bool = True) -> Path:
-    """Path of the patched ``libpythonfmu-export.so`` in ``cache_dir`` (default_cache_dir()), built there if missing.
+def build_patched_wrapper(cache_dir: str | Path | None = None, quiet: bool = True, source: WrapperSource = FMI2) -> Path:
+    """Path of the patched ``libpythonfmu-export.so`` of ``source`` in ``cache_dir`` (default_cache_dir()), built there if missing.
 
     The file is named by build_key(), so a change of sources, patches, compiler or recipe builds anew and an
     unchanged one is reused. Beside it, ``<name>.json`` records the provenance and the license text is kept.
     """
     if not supported():
         raise WrapperBuildError(f"the patched wrapper is built for Linux x86_64 only (this is {sys.platform} {platform.machine()})")
-    _check_runtime()
+    _check_runtime(source)
     cache_dir = Path(cache_dir) if cache_dir is not None else default_cache_dir()
     cache_dir.mkdir(parents=True, exist_ok=True)
-    key = build_key()
-    target = cache_dir / f"libpythonfmu-export-{key[:20]}.so"
+    key = build_key(source)
+    target = cache_dir / f"{source.package}-export-{key[:20]}.so"
     if target.is_file() and target.with_suffix(".json").is_file():
         return target
-    patches = patch_files()
+    patches = patch_files(source)
     if not patches:
-        raise WrapperBuildError(f"no patch in {PATCHES}")
-    sdist = fetch_sources(cache_dir, quiet=quiet)
+        raise WrapperBuildError(f"no patch in {source.patches}")
+    sdist = fetch_sources(cache_dir, quiet=quiet, source=source)
     with tempfile.TemporaryDirectory(prefix="pythonfmu_wrapper_") as tmp:
-        tree = _extract(sdist, Path(tmp))
+        tree = _extract(sdist, Path(tmp), source)
         for patch in patches:
-            _apply(tree, patch)
-        built = _cmake(tree, Path(tmp) / "build", quiet)
-        license_text = (Path(tmp) / SOURCE_LICENSE).read_text(encoding="utf-8")
+            _apply(tree, patch, source)
+        built = _cmake(tree, Path(tmp) / "build", quiet, source)
+        license_text = (Path(tmp) / source.license).read_text(encoding="utf-8")
         # atomic: a concurrent build of the same key writes the same bytes
         partial = target.with_name(target.name + f".{os.getpid()}.tmp")
         shutil.copyfile(built, partial)
         os.chmod(partial, 0o755)
-        (cache_dir / "pythonfmu-LICENSE.txt").write_text(license_text, encoding="utf-8")
-        info = {"key": key, "library": target.name, "source": SOURCE_SDIST, "source_sha256": SOURCE_SHA256,
-                "patches": {p.name: _sha256(p) for p in patches}, "pythonfmu_runtime": PYTHONFMU_RUNTIME,
-                "py_limited_api": PY_LIMITED_API, "compiler": _compiler_id(), "built_with_python": sys.version.split()[0],
-                "library_sha256": _sha256(partial)}
+        (cache_dir / f"{source.package}-LICENSE.txt").write_text(license_text, encoding="utf-8")
+        info = {"key": key, "library": target.name, "source": source.sdist, "source_sha256": source.sha256,
+                "patches": {p.name: _sha256(p) for p in patches}, "runtime": f"{source.package} {source.runtime}",
+                "cmake_args": list(source.cmake_args), "compiler": _compiler_id(),
+                "built_with_python": sys.version.split()[0], "library_sha256": _sha256(partial)}
         target.with_suffix(".json").write_text(json.dumps(info, indent=1) + "\n", encoding="utf-8")
         os.replace(partial, target)
     if not quiet:
@@ -215,31 +256,33 @@ def build_patched_wrapper(cache_dir: str | Path | None = None, quiet: bool = Tru
     return target
 
 
-def _documentation(library: Path) -> dict[str, bytes]:
+def _documentation(library: Path, source: WrapperSource) -> dict[str, bytes]:
     """FMU members under documentation/pythonfmu-wrapper/: provenance, upstream license, the patches."""
     info = json.loads(library.with_suffix(".json").read_text(encoding="utf-8"))
-    readme = (f"binaries/linux64 holds pythonfmu's FMU wrapper (MIT License, Copyright 2019-2020 NTNU and Safran SA, see LICENSE.txt), rebuilt "
+    readme = (f"binaries/{source.platform} holds {source.package}'s FMU wrapper (MIT License, see LICENSE.txt), rebuilt "
               f"from {info['source']} (sha256 {info['source_sha256']}) with the knee_fmu patches in this folder, for the "
-              f"Python side of pythonfmu {info['pythonfmu_runtime']}. Why: docs/fmu_exit.md of knee_fmu.\n\n"
+              f"Python side of {info['runtime']}. Why: docs/fmu_exit.md of knee_fmu.\n\n"
               + json.dumps(info, indent=1) + "\n")
     members = {"documentation/pythonfmu-wrapper/README.txt": readme.encode(),
-               "documentation/pythonfmu-wrapper/LICENSE.txt": (library.parent / "pythonfmu-LICENSE.txt").read_bytes()}
-    for patch in patch_files():
+               "documentation/pythonfmu-wrapper/LICENSE.txt": (library.parent / f"{source.package}-LICENSE.txt").read_bytes()}
+    for patch in patch_files(source):
         members[f"documentation/pythonfmu-wrapper/{patch.name}"] = patch.read_bytes()
     return members
 
 
-def install_wrapper(fmu_path: str | Path, model_identifier: str, cache_dir: str | Path | None = None) -> Path | None:
-    """Replace ``binaries/linux64/<model_identifier>.so`` in the FMU by the patched wrapper; returns the library used.
+def install_wrapper(fmu_path: str | Path, model_identifier: str, cache_dir: str | Path | None = None,
+                    source: WrapperSource = FMI2) -> Path | None:
+    """Replace ``binaries/<platform>/<model_identifier>.so`` in the FMU by the patched wrapper; returns the library used.
 
+    source: FMI2 (pythonfmu, binaries/linux64) or FMI3 (pythonfmu3, binaries/x86_64-linux).
     Returns None (FMU unchanged) where the patched wrapper is not built (not Linux x86_64).
     """
     fmu_path = Path(fmu_path)
     if not supported():
         return None
-    library = build_patched_wrapper(cache_dir)
-    member = f"binaries/linux64/{model_identifier}.so"
-    replace = {member: library.read_bytes(), **_documentation(library)}
+    library = build_patched_wrapper(cache_dir, source=source)
+    member = f"binaries/{source.platform}/{model_identifier}.so"
+    replace = {member: library.read_bytes(), **_documentation(library, source)}
     tmp = fmu_path.with_name(fmu_path.name + ".wrapper.tmp")
     with zipfile.ZipFile(fmu_path) as zin:
         if member not in zin.namelist():

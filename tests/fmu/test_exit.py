@@ -7,6 +7,7 @@ tests/hosts/fmi2_host.c is built with the system C compiler and run in its own p
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 import re
@@ -162,7 +163,7 @@ def test_fmu_carries_the_patched_wrapper_and_its_provenance(knee_dir):
     assert "pythonfmu-0.6.9.tar.gz" in (doc / "README.txt").read_text()
 
 
-def test_wrapper_key_follows_the_patches(tmp_path, monkeypatch):
+def test_wrapper_key_follows_the_patches(tmp_path):
     """The cache key is a hash of the inputs: the same for the same patches, another for a changed patch."""
     if shutil.which("c++") is None and shutil.which("g++") is None and not os.environ.get("CXX"):
         pytest.skip("no C++ compiler on PATH (the key includes its version)")
@@ -173,8 +174,8 @@ def test_wrapper_key_follows_the_patches(tmp_path, monkeypatch):
     patches.mkdir()
     for p in wrapper.patch_files():
         (patches / p.name).write_bytes(p.read_bytes() + b"\n")
-    monkeypatch.setattr(wrapper, "PATCHES", patches)
-    assert wrapper.build_key() != first
+    assert wrapper.build_key(dataclasses.replace(wrapper.FMI2, patches=patches)) != first
+    assert wrapper.build_key(wrapper.FMI3) != first
 
 
 def test_install_wrapper_off_linux_leaves_the_fmu_unchanged(tmp_path, monkeypatch):

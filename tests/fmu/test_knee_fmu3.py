@@ -8,12 +8,13 @@ from __future__ import annotations
 
 import math
 import struct
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 fmpy = pytest.importorskip("fmpy")
-from fmpy import extract, instantiate_fmu, read_model_description, simulate_fmu  # noqa: E402
+from fmpy import extract, read_model_description, simulate_fmu  # noqa: E402
 from fmpy.fmi1 import FMICallException  # noqa: E402
 from fmpy.fmi3 import FMU3Slave  # noqa: E402
 from fmpy.validation import validate_fmu  # noqa: E402
@@ -76,13 +77,6 @@ class Instance3:
             self.fmu.terminate()
         finally:
             self.fmu.freeInstance()
-            free_library(self.fmu)
-
-
-def free_library(fmu):
-    """Unload the FMU's library while Python runs: pythonfmu3 0.3.4's library, left loaded until the process
-    exits after an initialized instance, aborts the exit ("corrupted double-linked list"; see docs/fmu.md)."""
-    fmu.freeLibrary()
 
 
 @pytest.fixture
@@ -125,6 +119,39 @@ def test_interface_is_the_fmi2_contract(knee3_md, knee_md):
     assert {u.variable.name for u in knee3_md.initialUnknowns} == outputs
 
 
+def test_fmu_carries_the_patched_fmi3_wrapper(knee3_unzipdir):
+    """binaries/x86_64-linux is pythonfmu3's export library rebuilt with wrapper3_patches, provenance beside it."""
+    from knee_fmu.fmu.wrapper import FMI3, build_patched_wrapper, patch_files, supported
+    if not supported():
+        pytest.skip("the patched wrappers are built for Linux x86_64 only")
+    library = build_patched_wrapper(source=FMI3)
+    assert (Path(knee3_unzipdir) / "binaries" / "x86_64-linux" / "KneeModel3.so").read_bytes() == library.read_bytes()
+    doc = Path(knee3_unzipdir) / "documentation" / "pythonfmu-wrapper"
+    assert "MIT License" in (doc / "LICENSE.txt").read_text()
+    assert all((doc / p.name).read_bytes() == p.read_bytes() for p in patch_files(FMI3))
+    assert "pythonfmu3-0.3.4.tar.gz" in (doc / "README.txt").read_text()
+
+
+EXIT_SCRIPT = """
+import sys
+from fmpy import simulate_fmu
+res = simulate_fmu(sys.argv[1], stop_time=0.05, step_size=0.01)
+print("rows", len(res), "converged", bool(res["solver.converged"].all()))
+"""
+
+
+def test_host_exits_cleanly_with_the_library_loaded(knee3_unzipdir, tmp_path):
+    """A host that leaves KneeModel3's library loaded (fmpy's simulate_fmu does) exits with status 0: with
+    pythonfmu3 0.3.4's own wrapper 3 of 10 such processes aborted at exit ("corrupted double-linked list")."""
+    import subprocess
+    import sys
+    for k in range(4):
+        proc = subprocess.run([sys.executable, "-c", EXIT_SCRIPT, str(knee3_unzipdir)], capture_output=True, text=True,
+                              timeout=600, cwd=tmp_path)
+        assert proc.returncode == 0 and "converged True" in proc.stdout, (k, proc.returncode, proc.stderr[-2000:])
+        assert "corrupted" not in proc.stderr and "Aborted" not in proc.stderr
+
+
 # ---------------------------------------------------------------------------- same numbers
 def test_flexion_sweep_matches_fmi2(knee3_unzipdir, knee_unzipdir, knee_md):
     """fmpy.simulate_fmu on both FMUs with the same inputs: every output agrees to 1e-12."""
@@ -137,13 +164,7 @@ def test_flexion_sweep_matches_fmi2(knee3_unzipdir, knee_unzipdir, knee_md):
     common = dict(start_time=0.0, stop_time=0.5, step_size=0.01, output_interval=0.01, input=signals,
                   output=outputs, fmi_type="CoSimulation")
     r2 = simulate_fmu(knee_unzipdir, **common)
-    md3 = read_model_description(knee3_unzipdir)
-    fmu3 = instantiate_fmu(knee3_unzipdir, md3, fmi_type="CoSimulation")  # our instance, to unload its library
-    try:
-        r3 = simulate_fmu(knee3_unzipdir, fmu_instance=fmu3, **common)
-    finally:
-        fmu3.freeInstance()
-        free_library(fmu3)
+    r3 = simulate_fmu(knee3_unzipdir, **common)  # leaves the library loaded until this process exits
     assert len(r2) == len(r3) == len(t)
     assert np.array_equal(r2["time"], r3["time"])
     worst = {name: float(np.max(np.abs(r3[name].astype(float) - r2[name].astype(float)))) for name in outputs}
