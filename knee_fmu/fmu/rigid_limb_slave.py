@@ -54,12 +54,19 @@ PARAMETERS = (
     ("data_cycle_start", "s", -1.0, "user files: right heel strike in the files' time; < 0 = detected from the GRF"),
     ("data_cycle_end", "s", -1.0, "user files: next right heel strike; < 0 = detected (GRF, else kinematics period)"),
     ("vastii_tone", "N", 79.6, "with muscles: the vastii never pull less (the knee model's calibrated quadriceps.tone)"),
+    ("frontal_support_margin", "1", 0.03, "with frontal_support: the force, body weights, the support keeps on the "
+     "compartment the frontal moment unloads (in its estimate: compression along the tibia +- moment / half-spacing)"),
+    ("frontal_support_half_spacing", "m", 0.019, "with frontal_support: half the medial-lateral distance of the "
+     "compartments' centres of pressure (default knee model: 19 mm)"),
 )
 BOOLEAN_PARAMETERS = (
     ("muscles", True, "vastii at least at vastii_tone and hamstrings balancing the knee moment (their pull "
      "enters tibia.load); false = vastii only, a flexor moment left unbalanced"),
     ("gastrocnemius", False, "with muscles: the gastrocnemius carries its PCSA share of the stance plantarflexor "
      "moment; its pull on the calcaneus enters tibia.load and its knee flexor moment the vastii's balance"),
+    ("frontal_support", False, "with muscles: a medial (gracilis line, against valgus) or lateral (biceps femoris "
+     "line, against varus) pull keeps frontal_support_margin on the unloaded compartment; in tibia.load, its flexor "
+     "moment balanced by the vastii"),
 )
 STRING_PARAMETERS = (
     ("kinematics_file", "", "OpenSim IK .mot of the user's trial; empty = bundled normative cycle"),
@@ -94,6 +101,8 @@ OUTPUTS = (
     *((f"gait.grf.{a}", "N", "ground reaction on the right foot, ground frame") for a in "xyz"),
     ("hamstrings.force", "N", "hamstrings force balancing the flexor moment (in tibia.load), >= 0"),
     ("gastrocnemius.force", "N", "gastrocnemius force, its share of the stance plantarflexor moment (in tibia.load), >= 0"),
+    ("medial_support.force", "N", "frontal support of the medial muscles (gracilis line) against a valgus moment (in tibia.load), >= 0"),
+    ("lateral_support.force", "N", "frontal support of the lateral muscles (biceps femoris line) against a varus moment (in tibia.load), >= 0"),
     ("gait.reaction_residual", "N", "|knee.reaction.force + tibia.load.force| at the last exchange"),
 )
 SECONDARY_INPUTS = tuple(f"tibia.{n}" for n in limb.SECONDARY)
@@ -106,6 +115,7 @@ FAST_OUTPUTS = (
     "knee.flexion", "quadriceps.force", *(f"tibia.load.force.{a}" for a in "xyz"),
     *(f"tibia.load.moment.{a}" for a in "xyz"), "gait.unbalanced_flexor_moment",
     "gait.extensor_moment", "gait.phase", *(f"gait.grf.{a}" for a in "xyz"), "hamstrings.force", "gastrocnemius.force",
+    "medial_support.force", "lateral_support.force",
 )
 assert len(FAST_OUTPUTS) == len(limb.OUTPUT_FIELDS)
 ARM_RANGE = (0.005, 0.15)  # m, accepted knee.extensor_moment_arm
@@ -191,7 +201,10 @@ class RigidLimbGait(Fmi2Slave):
             meta[n]["min"] = -1.0
         meta["knee.extensor_moment_arm"].update(min=ARM_RANGE[0], max=ARM_RANGE[1])
         meta["vastii_tone"].update(min=0.0, max=2000.0)
-        for n in ("quadriceps.force", "hamstrings.force", "gastrocnemius.force", "gait.unbalanced_flexor_moment", "gait.reaction_residual"):
+        meta["frontal_support_margin"].update(min=0.0, max=0.5)
+        meta["frontal_support_half_spacing"].update(min=0.005, max=0.05)
+        for n in ("quadriceps.force", "hamstrings.force", "gastrocnemius.force", "medial_support.force", "lateral_support.force",
+                  "gait.unbalanced_flexor_moment", "gait.reaction_residual"):
             meta[n]["min"] = 0.0
         meta["gait.phase"].update(min=0.0, max=1.0)
         return meta
@@ -253,7 +266,11 @@ class RigidLimbGait(Fmi2Slave):
         self._segments = anthropometry.leg_segments(v["body_mass"], v["height"], cycle.geometry,
                                                     cycle.reference_height, v["sex"])
         self._cycle = cycle
-        muscles = limb.Muscles(vastii_tone=v["vastii_tone"], gastrocnemius=bool(v["gastrocnemius"])) if v["muscles"] else None
+        if v["frontal_support"] and not v["muscles"]:
+            raise InputError("frontal_support = true needs muscles = true (the support is part of the muscle set)")
+        muscles = limb.Muscles(vastii_tone=v["vastii_tone"], gastrocnemius=bool(v["gastrocnemius"]),
+                               frontal_support=bool(v["frontal_support"]), frontal_support_margin=v["frontal_support_margin"],
+                               frontal_support_half_spacing=v["frontal_support_half_spacing"]) if v["muscles"] else None
         self._limb = limb.LimbEvaluator(cycle, self._segments, duration=self._duration(), muscles=muscles)
 
     def exit_initialization_mode(self):

@@ -29,14 +29,22 @@ PV = {name: i for i, name in enumerate((
     "lat_origin_x", "lat_origin_y", "lat_origin_z", "lat_ins_x", "lat_ins_y", "lat_ins_z",
     "gastrocnemius", "gas_share", "gas_medial_share",
     "gas_med_origin_x", "gas_med_origin_y", "gas_med_origin_z", "gas_lat_origin_x", "gas_lat_origin_y", "gas_lat_origin_z",
-    "gas_ins_x", "gas_ins_y", "gas_ins_z"))}
+    "gas_ins_x", "gas_ins_y", "gas_ins_z",
+    "support", "support_margin", "support_half_spacing",
+    "sup_med_origin_x", "sup_med_origin_y", "sup_med_origin_z", "sup_med_ins_x", "sup_med_ins_y", "sup_med_ins_z",
+    "sup_lat_origin_x", "sup_lat_origin_y", "sup_lat_origin_z", "sup_lat_ins_x", "sup_lat_ins_y", "sup_lat_ins_z"))}
 N_PV = len(PV)
 N_CHANNELS = 11        # len(cycle.PERIODIC_CHANNELS)
-N_OUT = 22             # len(limb.OUTPUT_FIELDS)
+N_OUT = 24             # len(limb.OUTPUT_FIELDS)
 #: smallest hamstrings flexor moment arm (m) the balance divides by; below it the flexor moment stays unbalanced
 MIN_FLEXOR_ARM = 1e-3
 #: smallest gastrocnemius plantarflexor moment arm (m) the ankle balance divides by; below it the muscle is off
 MIN_PLANTARFLEXOR_ARM = 1e-3
+#: smallest rise of the supported compartment's estimated force per N of support force (N/N) the frontal support
+#: divides by; below it (a line that cannot unload the moment) that side's support stays off
+MIN_SUPPORT_GAIN = 0.05
+#: Gauss-Seidel passes over the medial and lateral support (each pass solves each side exactly given the other)
+SUPPORT_PASSES = 3
 
 
 @njit
@@ -125,6 +133,61 @@ def _gastrocnemius_head(x, o, px, py, pz, f00, f01, f02, f10, f11, f12, f20, f21
     uz = pz + f20 * x[o] + f21 * x[o + 1] + f22 * x[o + 2] - iz
     inv = 1.0 / sqrt(ux * ux + uy * uy + uz * uz)
     return ux * inv, uy * inv, uz * inv
+
+
+@njit
+def _support_state(sm, sl, c):
+    """Sagittal balance and the compartment estimate with medial / lateral support forces sm, sl (N).
+
+    c = (Eg, tone r, r, tone, foot loaded 1/0, hamstrings flexor arm per N, hamstrings' Fy and Mx per N, medial and
+    lateral flexor moment per N, medial Fy and Mx per N, lateral Fy and Mx per N, base Fy, base Mx, w) (tibia frame,
+    N, N.m, m).  Returns (Q, H, unbalanced, medial, lateral): vastii, hamstrings, unbalanced flexor moment and
+    the compartments' estimated forces (C +- Mx / w) / 2 with the compression C = Fy + Q.
+    """
+    Eg, ta, arm, tone, loaded, flex, hy, hx, fm, fl, ym, xm, yl, xl, fy0, mx0, w = c
+    Es = Eg + sm * fm + sl * fl
+    H = 0.0
+    unbalanced = 0.0
+    if Es >= ta:
+        Q = Es / arm
+    else:
+        Q = tone
+        if loaded == 0.0 and flex > MIN_FLEXOR_ARM:
+            H = (ta - Es) / flex
+        else:
+            unbalanced = ta - Es
+    C = fy0 + H * hy + sm * ym + sl * yl + Q
+    Mx = mx0 + H * hx + sm * xm + sl * xl
+    return Q, H, unbalanced, 0.5 * (C + Mx / w), 0.5 * (C - Mx / w)
+
+
+@njit
+def _support_gap(s, other, medial, c, f):
+    """The supported compartment's estimate minus the margin f (N) with support force s on that side."""
+    if medial:
+        return _support_state(s, other, c)[3] - f
+    return _support_state(other, s, c)[4] - f
+
+
+@njit
+def _support_side(other, medial, c, f):
+    """The smallest force (N) of one side's support that raises its compartment's estimate to the margin f, the other
+    side's force held at other.  The estimate is piecewise linear in it (one knee: the vastii switch between their
+    tone and the moment balance where the required extensor moment crosses tone r), so the root is exact."""
+    g0 = _support_gap(0.0, other, medial, c, f)
+    if g0 >= 0.0:
+        return 0.0
+    fs = c[7] if medial else c[8]
+    Es0 = c[0] + other * (c[8] if medial else c[7])
+    sb = (c[1] - Es0) / fs if fs != 0.0 else -1.0
+    if sb > 0.0:
+        gb = _support_gap(sb, other, medial, c, f)
+        if gb >= 0.0:
+            return -g0 * sb / (gb - g0)
+        slope = _support_gap(sb + 1.0, other, medial, c, f) - gb
+        return sb - gb / slope if slope > MIN_SUPPORT_GAIN else 0.0
+    slope = _support_gap(1.0, other, medial, c, f) - g0
+    return -g0 / slope if slope > MIN_SUPPORT_GAIN else 0.0
 
 
 @njit
@@ -325,9 +388,44 @@ def limb_values(t, add, irot, ant, sup, lat, arm, pv, M, S, work, out):
     MTy = t01 * Mx + t11 * My + t21 * Mz
     MTz = t02 * Mx + t12 * My + t22 * Mz
     H = 0.0
+    Sm = Sl = 0.0
     if pv[29] == 0.0:
         Q = max(E, 0.0) / arm
         unbalanced = max(-E, 0.0)
+    elif pv[56] != 0.0:
+        # frontal support: the medial (gracilis line) or lateral (biceps femoris line) muscles pull just enough that
+        # the compression C = Fy + Q keeps the margin on the compartment the frontal moment unloads, with the
+        # sagittal balance (vastii, swing hamstrings) redone for their flexor moment
+        tone, share = pv[30], pv[31]
+        zx = t00 * f02 + t10 * f12 + t20 * f22
+        zy = t01 * f02 + t11 * f12 + t21 * f22
+        zz = t02 * f02 + t12 * f12 + t22 * f22
+        P = (r1[0], r1[1], r1[2], r1[3], r1[4], r1[5], r1[6], r1[7], r1[8])
+        mux, muy, muz, mmx, mmy, mmz = _hamstrings_head(pv, 32, P, r1[9], r1[10], r1[11], Ox, Oy, Oz,
+                                                        t00, t01, t02, t10, t11, t12, t20, t21, t22)
+        lux, luy, luz, lmx, lmy, lmz = _hamstrings_head(pv, 38, P, r1[9], r1[10], r1[11], Ox, Oy, Oz,
+                                                        t00, t01, t02, t10, t11, t12, t20, t21, t22)
+        aux, auy, auz, amx, amy, amz = _hamstrings_head(pv, 59, P, r1[9], r1[10], r1[11], Ox, Oy, Oz,
+                                                        t00, t01, t02, t10, t11, t12, t20, t21, t22)
+        bux, buy, buz, bmx, bmy, bmz = _hamstrings_head(pv, 65, P, r1[9], r1[10], r1[11], Ox, Oy, Oz,
+                                                        t00, t01, t02, t10, t11, t12, t20, t21, t22)
+        flex = -(share * (mmx * zx + mmy * zy + mmz * zz) + (1.0 - share) * (lmx * zx + lmy * zy + lmz * zz))
+        c = (Eg, tone * arm, arm, tone, 1.0 if gyr > 0.0 else 0.0, flex,
+             share * muy + (1.0 - share) * luy, share * mmx + (1.0 - share) * lmx,
+             -(amx * zx + amy * zy + amz * zz), -(bmx * zx + bmy * zy + bmz * zz),
+             auy, amx, buy, bmx, FTy, MTx, pv[58])
+        f = pv[57]
+        for _ in range(SUPPORT_PASSES):
+            Sm = _support_side(Sl, True, c, f)
+            Sl = _support_side(Sm, False, c, f)
+        Q, H, unbalanced, _cm, _cl = _support_state(Sm, Sl, c)
+        hm, hl = share * H, (1.0 - share) * H
+        FTx += hm * mux + hl * lux + Sm * aux + Sl * bux
+        FTy += hm * muy + hl * luy + Sm * auy + Sl * buy
+        FTz += hm * muz + hl * luz + Sm * auz + Sl * buz
+        MTx += hm * mmx + hl * lmx + Sm * amx + Sl * bmx
+        MTy += hm * mmy + hl * lmy + Sm * amy + Sl * bmy
+        MTz += hm * mmz + hl * lmz + Sm * amz + Sl * bmz
     else:
         tone, share = pv[30], pv[31]
         if Eg >= tone * arm:
@@ -366,6 +464,7 @@ def limb_values(t, add, irot, ant, sup, lat, arm, pv, M, S, work, out):
     out[8], out[9], out[10], out[11], out[12], out[13] = FTx, FTy, FTz, MTx, MTy, MTz
     out[14], out[15], out[16] = unbalanced, E, p
     out[17], out[18], out[19], out[20], out[21] = gx, gyr, gz, H, G
+    out[22], out[23] = Sm, Sl
     total = 0.0
     for i in range(N_OUT):
         total += out[i]

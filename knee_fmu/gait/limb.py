@@ -136,6 +136,7 @@ OUTPUT_FIELDS = (
     "tibia_moment.x", "tibia_moment.y", "tibia_moment.z",
     "unbalanced_flexor_moment", "extensor_moment", "phase",
     "grf.x", "grf.y", "grf.z", "hamstrings_force", "gastrocnemius_force",
+    "medial_support_force", "lateral_support_force",
 )
 
 
@@ -147,7 +148,8 @@ class GaitOutputs:
     knee_flexion rad; tibia_force (3,) N and tibia_moment (3,) N.m on the
     tibia at its origin, tibia frame; extensor_moment N.m; quadriceps_force N;
     unbalanced_flexor_moment N.m; phase 1; grf (3,) N ground; pose LimbPose at t;
-    hamstrings_force, gastrocnemius_force N (0 without :class:`Muscles` or its gastrocnemius).
+    hamstrings_force, gastrocnemius_force N (0 without :class:`Muscles` or its gastrocnemius);
+    medial_support_force, lateral_support_force N (0 without the frontal_support option of :class:`Muscles`).
     """
     femur_position: np.ndarray
     femur_rotation: tuple
@@ -163,6 +165,8 @@ class GaitOutputs:
     pose: LimbPose
     hamstrings_force: float = 0.0
     gastrocnemius_force: float = 0.0
+    medial_support_force: float = 0.0
+    lateral_support_force: float = 0.0
 
     @classmethod
     def from_vector(cls, vec, in_stance: bool, pose: LimbPose) -> "GaitOutputs":
@@ -170,7 +174,7 @@ class GaitOutputs:
         v = np.asarray(vec, float)
         return cls(v[0:3].copy(), tuple(float(x) for x in v[3:6]), float(v[6]), v[8:11].copy(), v[11:14].copy(),
                    float(v[15]), float(v[7]), float(v[14]), float(v[16]), bool(in_stance), v[17:20].copy(), pose,
-                   float(v[20]), float(v[21]))
+                   float(v[20]), float(v[21]), float(v[22]), float(v[23]))
 
 
 # OpenSim gait2392 hamstrings paths (Delp et al. 1990, IEEE Trans Biomed Eng 37:757; the path points of
@@ -206,6 +210,21 @@ _GAS_INSERTION = (-0.0419, -0.0103, 0.0025)          # calcaneal tuberosity, foo
 #: taken as small in the stance moment and the soleus (one-joint, tibia to calcaneus) does not load the knee
 _GAS_SHARE = 0.373
 _GAS_MEDIAL_SHARE = 0.685
+
+# Frontal-plane support lines (gait2392_thelen2003muscle.osim, Delp et al. 1990; scaled by 0.9449 as the hamstrings).
+# Medial: the gracilis, the pes anserinus head running straight from the pelvis (origin grac_r-P1 on the inferior
+# pubic ramus; tibial point grac_r-P3 (-0.01943, -0.05153, -0.0358), the path's first tibial point beyond 25 deg of
+# flexion, where the medial condyle lifts off in pre-swing and initial swing); it stands for the pes anserinus group
+# (gracilis, sartorius, semitendinosus: gait2392 maximal isometric forces 162 + 156 + 410 N), whose tibial points lie
+# 23-40 mm medial of the knee centre. Lateral: the biceps femoris long head (bifemlh_r-P1, -P2, the lateral
+# hamstrings line above).
+_SUPPORT_MEDIAL_ORIGIN = (-0.0699, -0.1122, 0.0264)      # pelvis frame
+_SUPPORT_MEDIAL_INSERTION = (-0.0184, -0.0487, -0.0338)  # tibia frame
+#: half the medial-lateral distance between the compartments' centres of pressure of the default knee
+#: (models/default_knee.toml, `knee-fmu solve --force 0 760 0`: 19.4, 19.0, 19.0, 19.0 mm at 0, 20, 45, 60 deg)
+SUPPORT_HALF_SPACING = 0.019
+#: the smallest force on either compartment the frontal support keeps in its estimate, body weights
+SUPPORT_MARGIN = 0.03
 
 
 @dataclass(frozen=True)
@@ -244,6 +263,13 @@ class Muscles:
     gastrocnemius_insertion: tuple = _GAS_INSERTION
     gastrocnemius_share: float = _GAS_SHARE
     gastrocnemius_medial_share: float = _GAS_MEDIAL_SHARE
+    frontal_support: bool = False
+    frontal_support_margin: float = SUPPORT_MARGIN
+    frontal_support_half_spacing: float = SUPPORT_HALF_SPACING
+    medial_support_origin: tuple = _SUPPORT_MEDIAL_ORIGIN
+    medial_support_insertion: tuple = _SUPPORT_MEDIAL_INSERTION
+    lateral_support_origin: tuple = _HAM_LATERAL_ORIGIN
+    lateral_support_insertion: tuple = _HAM_LATERAL_INSERTION
 
     def __post_init__(self):
         if not (math.isfinite(self.vastii_tone) and 0.0 <= self.vastii_tone <= 2000.0):
@@ -259,6 +285,14 @@ class Muscles:
             if not (math.isfinite(v) and 0.0 <= v <= 1.0):
                 raise InputError(f"{name} must be in [0, 1], got {v!r}")
         for name in ("gastrocnemius_medial_origin", "gastrocnemius_lateral_origin", "gastrocnemius_insertion"):
+            v = np.asarray(getattr(self, name), float)
+            if v.shape != (3,) or not np.all(np.isfinite(v)) or np.abs(v).max() > 0.5:
+                raise InputError(f"{name} must be 3 finite coordinates within 0.5 m, got {getattr(self, name)!r}")
+        if not (math.isfinite(self.frontal_support_margin) and 0.0 <= self.frontal_support_margin <= 0.5):
+            raise InputError(f"frontal_support_margin must be in [0, 0.5] body weights, got {self.frontal_support_margin!r}")
+        if not (math.isfinite(self.frontal_support_half_spacing) and 0.005 <= self.frontal_support_half_spacing <= 0.05):
+            raise InputError(f"frontal_support_half_spacing must be in [0.005, 0.05] m, got {self.frontal_support_half_spacing!r}")
+        for name in ("medial_support_origin", "medial_support_insertion", "lateral_support_origin", "lateral_support_insertion"):
             v = np.asarray(getattr(self, name), float)
             if v.shape != (3,) or not np.all(np.isfinite(v)) or np.abs(v).max() > 0.5:
                 raise InputError(f"{name} must be 3 finite coordinates within 0.5 m, got {getattr(self, name)!r}")
@@ -339,6 +373,12 @@ class LimbEvaluator:
                 pv[44:47] = 1.0, muscles.gastrocnemius_share, muscles.gastrocnemius_medial_share
                 pv[47:56] = scale * np.r_[muscles.gastrocnemius_medial_origin, muscles.gastrocnemius_lateral_origin,
                                           muscles.gastrocnemius_insertion]
+            if muscles.frontal_support:
+                k = kernel.PV["support"]
+                # the half-spacing is the knee model's (not scaled with the subject)
+                pv[k:k + 3] = 1.0, muscles.frontal_support_margin * segments.body_mass * GRAVITY, muscles.frontal_support_half_spacing
+                pv[k + 3:k + 15] = scale * np.r_[muscles.medial_support_origin, muscles.medial_support_insertion,
+                                                 muscles.lateral_support_origin, muscles.lateral_support_insertion]
         assert M.shape[1] == 3 * kernel.N_CHANNELS and len(OUTPUT_FIELDS) == kernel.N_OUT and S.shape[0] == 7
         self._pv = pv
         self._work = np.zeros(M.shape[0] + M.shape[1] + S.shape[1] + 7)
