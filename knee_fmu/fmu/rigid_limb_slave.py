@@ -58,6 +58,8 @@ PARAMETERS = (
      "compartment the frontal moment unloads (in its estimate: compression along the tibia +- moment / half-spacing)"),
     ("frontal_support_half_spacing", "m", 0.019, "with frontal_support: half the medial-lateral distance of the "
      "compartments' centres of pressure (default knee model: 19 mm)"),
+    ("frontal_support_tendon_offset", "m", 0.0066, "with frontal_support: lateral offset of the vastii's pull on the "
+     "tibia (patellar tendon) in the frontal balance (default knee model: 6.6 mm)"),
 )
 BOOLEAN_PARAMETERS = (
     ("muscles", True, "vastii at least at vastii_tone and hamstrings balancing the knee moment (their pull "
@@ -203,6 +205,7 @@ class RigidLimbGait(Fmi2Slave):
         meta["vastii_tone"].update(min=0.0, max=2000.0)
         meta["frontal_support_margin"].update(min=0.0, max=0.5)
         meta["frontal_support_half_spacing"].update(min=0.005, max=0.05)
+        meta["frontal_support_tendon_offset"].update(min=-0.03, max=0.03)
         for n in ("quadriceps.force", "hamstrings.force", "gastrocnemius.force", "medial_support.force", "lateral_support.force",
                   "gait.unbalanced_flexor_moment", "gait.reaction_residual"):
             meta[n]["min"] = 0.0
@@ -270,7 +273,8 @@ class RigidLimbGait(Fmi2Slave):
             raise InputError("frontal_support = true needs muscles = true (the support is part of the muscle set)")
         muscles = limb.Muscles(vastii_tone=v["vastii_tone"], gastrocnemius=bool(v["gastrocnemius"]),
                                frontal_support=bool(v["frontal_support"]), frontal_support_margin=v["frontal_support_margin"],
-                               frontal_support_half_spacing=v["frontal_support_half_spacing"]) if v["muscles"] else None
+                               frontal_support_half_spacing=v["frontal_support_half_spacing"],
+                               frontal_support_tendon_offset=v["frontal_support_tendon_offset"]) if v["muscles"] else None
         self._limb = limb.LimbEvaluator(cycle, self._segments, duration=self._duration(), muscles=muscles)
 
     def exit_initialization_mode(self):

@@ -32,7 +32,8 @@ PV = {name: i for i, name in enumerate((
     "gas_ins_x", "gas_ins_y", "gas_ins_z",
     "support", "support_margin", "support_half_spacing",
     "sup_med_origin_x", "sup_med_origin_y", "sup_med_origin_z", "sup_med_ins_x", "sup_med_ins_y", "sup_med_ins_z",
-    "sup_lat_origin_x", "sup_lat_origin_y", "sup_lat_origin_z", "sup_lat_ins_x", "sup_lat_ins_y", "sup_lat_ins_z"))}
+    "sup_lat_origin_x", "sup_lat_origin_y", "sup_lat_origin_z", "sup_lat_ins_x", "sup_lat_ins_y", "sup_lat_ins_z",
+    "support_tendon_offset", "support_given", "support_given_medial", "support_given_lateral"))}
 N_PV = len(PV)
 N_CHANNELS = 11        # len(cycle.PERIODIC_CHANNELS)
 N_OUT = 24             # len(limb.OUTPUT_FIELDS)
@@ -140,11 +141,12 @@ def _support_state(sm, sl, c):
     """Sagittal balance and the compartment estimate with medial / lateral support forces sm, sl (N).
 
     c = (Eg, tone r, r, tone, foot loaded 1/0, hamstrings flexor arm per N, hamstrings' Fy and Mx per N, medial and
-    lateral flexor moment per N, medial Fy and Mx per N, lateral Fy and Mx per N, base Fy, base Mx, w) (tibia frame,
-    N, N.m, m).  Returns (Q, H, unbalanced, medial, lateral): vastii, hamstrings, unbalanced flexor moment and
-    the compartments' estimated forces (C +- Mx / w) / 2 with the compression C = Fy + Q.
+    lateral flexor moment per N, medial Fy and Mx per N, lateral Fy and Mx per N, base Fy, base Mx, w, zq) (tibia
+    frame, N, N.m, m).  Returns (Q, H, unbalanced, medial, lateral): vastii, hamstrings, unbalanced flexor moment and
+    the compartments' estimated forces (C +- M / w) / 2 with the compression C = Fy + Q and the frontal moment
+    M = Mx - zq Q (the patellar tendon's pull acts zq lateral of the knee centre).
     """
-    Eg, ta, arm, tone, loaded, flex, hy, hx, fm, fl, ym, xm, yl, xl, fy0, mx0, w = c
+    Eg, ta, arm, tone, loaded, flex, hy, hx, fm, fl, ym, xm, yl, xl, fy0, mx0, w, zq = c
     Es = Eg + sm * fm + sl * fl
     H = 0.0
     unbalanced = 0.0
@@ -157,7 +159,7 @@ def _support_state(sm, sl, c):
         else:
             unbalanced = ta - Es
     C = fy0 + H * hy + sm * ym + sl * yl + Q
-    Mx = mx0 + H * hx + sm * xm + sl * xl
+    Mx = mx0 + H * hx + sm * xm + sl * xl - zq * Q
     return Q, H, unbalanced, 0.5 * (C + Mx / w), 0.5 * (C - Mx / w)
 
 
@@ -413,11 +415,14 @@ def limb_values(t, add, irot, ant, sup, lat, arm, pv, M, S, work, out):
         c = (Eg, tone * arm, arm, tone, 1.0 if gyr > 0.0 else 0.0, flex,
              share * muy + (1.0 - share) * luy, share * mmx + (1.0 - share) * lmx,
              -(amx * zx + amy * zy + amz * zz), -(bmx * zx + bmy * zy + bmz * zz),
-             auy, amx, buy, bmx, FTy, MTx, pv[58])
-        f = pv[57]
-        for _ in range(SUPPORT_PASSES):
-            Sm = _support_side(Sl, True, c, f)
-            Sl = _support_side(Sm, False, c, f)
+             auy, amx, buy, bmx, FTy, MTx, pv[58], pv[71])
+        if pv[72] != 0.0:   # the forces decided on the nominal limb (LimbEvaluator.values)
+            Sm, Sl = pv[73], pv[74]
+        else:
+            f = pv[57]
+            for _ in range(SUPPORT_PASSES):
+                Sm = _support_side(Sl, True, c, f)
+                Sl = _support_side(Sm, False, c, f)
         Q, H, unbalanced, _cm, _cl = _support_state(Sm, Sl, c)
         hm, hl = share * H, (1.0 - share) * H
         FTx += hm * mux + hl * lux + Sm * aux + Sl * bux

@@ -223,6 +223,11 @@ _SUPPORT_MEDIAL_INSERTION = (-0.0184, -0.0487, -0.0338)  # tibia frame
 #: half the medial-lateral distance between the compartments' centres of pressure of the default knee
 #: (models/default_knee.toml, `knee-fmu solve --force 0 760 0`: 19.4, 19.0, 19.0, 19.0 mm at 0, 20, 45, 60 deg)
 SUPPORT_HALF_SPACING = 0.019
+#: lateral offset (m) of the vastii's pull on the tibia in the frontal balance: the default knee's patellar tendon
+#: inserts 7-19 mm lateral of the knee centre (PTm, PTc, PTl); under compression alone its medial-minus-lateral
+#: contact force changes by -0.35 N per N of vastii force at 30-60 deg flexion (-0.14 to -0.16 at 0-15 deg), i.e. a
+#: valgus moment of 0.35 w = 6.6 mm per N (`knee_fmu.equilibrium.solve_equilibrium`, Fy 200-400 N, Q 80-300 N)
+SUPPORT_TENDON_OFFSET = 0.0066
 #: the smallest force on either compartment the frontal support keeps in its estimate, body weights
 SUPPORT_MARGIN = 0.03
 
@@ -266,6 +271,7 @@ class Muscles:
     frontal_support: bool = False
     frontal_support_margin: float = SUPPORT_MARGIN
     frontal_support_half_spacing: float = SUPPORT_HALF_SPACING
+    frontal_support_tendon_offset: float = SUPPORT_TENDON_OFFSET
     medial_support_origin: tuple = _SUPPORT_MEDIAL_ORIGIN
     medial_support_insertion: tuple = _SUPPORT_MEDIAL_INSERTION
     lateral_support_origin: tuple = _HAM_LATERAL_ORIGIN
@@ -292,6 +298,8 @@ class Muscles:
             raise InputError(f"frontal_support_margin must be in [0, 0.5] body weights, got {self.frontal_support_margin!r}")
         if not (math.isfinite(self.frontal_support_half_spacing) and 0.005 <= self.frontal_support_half_spacing <= 0.05):
             raise InputError(f"frontal_support_half_spacing must be in [0.005, 0.05] m, got {self.frontal_support_half_spacing!r}")
+        if not (math.isfinite(self.frontal_support_tendon_offset) and -0.03 <= self.frontal_support_tendon_offset <= 0.03):
+            raise InputError(f"frontal_support_tendon_offset must be in [-0.03, 0.03] m, got {self.frontal_support_tendon_offset!r}")
         for name in ("medial_support_origin", "medial_support_insertion", "lateral_support_origin", "lateral_support_insertion"):
             v = np.asarray(getattr(self, name), float)
             if v.shape != (3,) or not np.all(np.isfinite(v)) or np.abs(v).max() > 0.5:
@@ -379,8 +387,11 @@ class LimbEvaluator:
                 pv[k:k + 3] = 1.0, muscles.frontal_support_margin * segments.body_mass * GRAVITY, muscles.frontal_support_half_spacing
                 pv[k + 3:k + 15] = scale * np.r_[muscles.medial_support_origin, muscles.medial_support_insertion,
                                                  muscles.lateral_support_origin, muscles.lateral_support_insertion]
+                pv[kernel.PV["support_tendon_offset"]] = muscles.frontal_support_tendon_offset
         assert M.shape[1] == 3 * kernel.N_CHANNELS and len(OUTPUT_FIELDS) == kernel.N_OUT and S.shape[0] == 7
         self._pv = pv
+        self._support = muscles is not None and muscles.frontal_support
+        self._given = kernel.PV["support_given"]
         self._work = np.zeros(M.shape[0] + M.shape[1] + S.shape[1] + 7)
         self._out = np.zeros(kernel.N_OUT)
         self._kernel = kernel.limb_values
@@ -394,8 +405,19 @@ class LimbEvaluator:
             add = irot = ant = sup = lat = 0.0
         else:
             add, irot, ant, sup, lat = secondary
+        pv = self._pv
+        if self._support:
+            # the support forces are decided on the nominal limb (no knee secondary motion), as the centre of pressure
+            # is placed: a quasi-static knee that yields near lift-off would otherwise feed back through them
+            status = self._kernel(float(t), 0.0, 0.0, 0.0, 0.0, 0.0, r, pv, self._M, self._S, self._work, self._out)
+            if status < 0:
+                raise ValueError(f"non-finite gait output at t = {t:.6f} s")
+            g = self._given
+            pv[g:g + 3] = 1.0, self._out[22], self._out[23]
         status = self._kernel(float(t), float(add), float(irot), float(ant), float(sup), float(lat), r,
-                              self._pv, self._M, self._S, self._work, self._out)
+                              pv, self._M, self._S, self._work, self._out)
+        if self._support:
+            pv[self._given] = 0.0
         if status < 0:
             raise ValueError(f"non-finite gait output at t = {t:.6f} s")
         return self._out.tolist(), status == 1
