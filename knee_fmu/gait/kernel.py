@@ -179,8 +179,8 @@ def _support_side(other, medial, c, f):
     g0 = _support_gap(0.0, other, medial, c, f)
     if g0 >= 0.0:
         return 0.0
-    fs = c[7] if medial else c[8]
-    Es0 = c[0] + other * (c[8] if medial else c[7])
+    fs = c[8] if medial else c[9]
+    Es0 = c[0] + other * (c[9] if medial else c[8])
     sb = (c[1] - Es0) / fs if fs != 0.0 else -1.0
     if sb > 0.0:
         gb = _support_gap(sb, other, medial, c, f)
