@@ -141,3 +141,52 @@ def test_gastrocnemius_parameter_off_by_default_and_on_matches_the_limb(gait_fmu
     assert got[True][1:4] == pytest.approx(list(ref.tibia_force), rel=1e-9)
     assert got[True][4] == pytest.approx(ref.quadriceps_force, rel=1e-9)
     assert got[True][2] > got[False][2] + 300.0   # its pull raises the axial load
+
+
+@pytest.mark.integration
+def test_frontal_support_parameter_off_by_default_and_on_matches_the_limb(gait_fmu, tmp_path):
+    """frontal_support defaults to false (both support outputs 0); set true, a pre-swing step (phase 0.63, valgus
+    moment, medial lift-off without it) gives the LimbEvaluator's medial support force and tibia load with
+    Muscles(frontal_support=True); with muscles = false it refuses to initialize (every step discarded)."""
+    from knee_fmu.gait import anthropometry, cycle_toml, limb
+
+    md = read_model_description(str(gait_fmu))
+    v = {x.name: x for x in md.modelVariables}
+    assert v["frontal_support"].type == "Boolean" and v["frontal_support"].start in ("false", False)
+    assert v["frontal_support_margin"].start in ("0.03", 0.03) and v["medial_support.force"].causality == "output"
+    cycle = cycle_toml.load_cycle()
+    segments = anthropometry.leg_segments(77.5, 1.76, cycle.geometry, cycle.reference_height)
+    names = ["medial_support.force", "lateral_support.force", *(f"tibia.load.force.{a}" for a in "xyz"),
+             "tibia.load.moment.x", "quadriceps.force"]
+    got = {}
+    for on in (False, True):
+        s = FMU2Slave(guid=md.guid, unzipDirectory=extract(str(gait_fmu), str(tmp_path / f"s{on}")),
+                      modelIdentifier=md.coSimulation.modelIdentifier, instanceName="gait")
+        s.instantiate(loggingOn=False)
+        s.setupExperiment(startTime=0.0)
+        s.setReal([v["start_phase"].valueReference], [0.63])
+        s.setBoolean([v["frontal_support"].valueReference], [on])
+        s.enterInitializationMode()
+        s.exitInitializationMode()
+        s.doStep(0.0, H)
+        got[on] = s.getReal([v[n].valueReference for n in names])
+        s.terminate()
+        s.freeInstance()
+    assert got[False][0] == 0.0 and got[False][1] == 0.0
+    ref = limb.LimbEvaluator(cycle, segments, muscles=limb.Muscles(frontal_support=True)).outputs(H + 0.63 * cycle.duration)
+    assert ref.medial_support_force > 50.0
+    assert got[True][0] == pytest.approx(ref.medial_support_force, rel=1e-9)
+    assert got[True][2:6] == pytest.approx([*ref.tibia_force, ref.tibia_moment[0]], rel=1e-9, abs=1e-9)
+    assert got[True][6] == pytest.approx(ref.quadriceps_force, rel=1e-9)
+    assert got[True][5] > got[False][5] + 2.0   # the medial pull takes part of the valgus moment
+    s = FMU2Slave(guid=md.guid, unzipDirectory=extract(str(gait_fmu), str(tmp_path / "bad")),
+                  modelIdentifier=md.coSimulation.modelIdentifier, instanceName="gait")
+    s.instantiate(loggingOn=False)
+    s.setupExperiment(startTime=0.0)
+    s.setBoolean([v["muscles"].valueReference, v["frontal_support"].valueReference], [False, True])
+    s.enterInitializationMode()
+    s.exitInitializationMode()
+    with pytest.raises(FMICallException):
+        s.doStep(0.0, H)
+    s.terminate()
+    s.freeInstance()

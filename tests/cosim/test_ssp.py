@@ -68,7 +68,9 @@ def test_toml_alias_and_ssd_give_the_same_system():
     assert a == b
     assert len(b.connections) == 27
     assert [f.name for f in b.fmus] == ["Gait", "Knee"]
-    assert b.fmus[0].parameters == {"body_mass": 77.5, "height": 1.76, "muscles": True, "vastii_tone": 79.6}
+    assert b.fmus[0].parameters == {"body_mass": 77.5, "height": 1.76, "muscles": True, "vastii_tone": 79.6,
+                                    "frontal_support": True, "frontal_support_margin": 0.03,
+                                    "frontal_support_tendon_offset": 0.0066, "frontal_support_half_spacing": 0.019}
     assert b.fmus[1].path == (ROOT / "dist" / "KneeModel.fmu").resolve()   # relative to the .ssd
     assert (b.step, b.stop_time, b.ordering, b.max_iterations) == (1e-3, 1.0485, "gauss-seidel", 8)
     assert "Knee.contact.*" in b.record

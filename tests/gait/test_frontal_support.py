@@ -239,3 +239,43 @@ def test_half_spacing_and_tendon_offset_are_the_default_knee_models():
             r = solve_equilibrium(model, np.radians(flex), Q, load=TibiaLoad((0.0, 300.0, 0.0), (0.0, 0.0, 0.0)))
             d.append(r.contact["medial"].force - r.contact["lateral"].force)
         assert abs(-(d[1] - d[0]) / 220.0 * w - zq) < 2e-3, (flex, d)
+
+
+def _slave(**params):
+    """The gait slave (no FMU build) initialized with params set by name."""
+    pytest.importorskip("pythonfmu")
+    from knee_fmu.fmu.rigid_limb_slave import RigidLimbGait
+
+    s = RigidLimbGait(instance_name="gait", resources=None)
+    s.setup_experiment(0.0)
+    s.enter_initialization_mode()
+    for name, value in params.items():
+        s._v[name] = value
+    s.exit_initialization_mode()
+    return s
+
+
+def test_slave_parameters_reach_the_support_and_bad_ones_name_the_field(cycle, segments):
+    """frontal_support and its margin, half-spacing and tendon offset reach Muscles; a pre-swing step gives the
+    evaluator's support force; out-of-range values and frontal_support without muscles refuse initialization with
+    an error naming the field."""
+    s = _slave(frontal_support=True, frontal_support_margin=0.05, start_phase=0.63)
+    assert s._init_error is None
+    m = s._limb.muscles
+    assert m.frontal_support and m.frontal_support_margin == 0.05
+    assert m.frontal_support_half_spacing == limb.SUPPORT_HALF_SPACING
+    assert m.frontal_support_tendon_offset == limb.SUPPORT_TENDON_OFFSET
+    assert s.do_step(0.0, 1e-3)
+    ev = limb.LimbEvaluator(cycle, segments, muscles=limb.Muscles(frontal_support=True, frontal_support_margin=0.05))
+    ref = ev.outputs(1e-3 + 0.63 * cycle.duration)
+    assert ref.medial_support_force > 50.0
+    assert s._v["medial_support.force"] == ref.medial_support_force
+    assert s._v["lateral_support.force"] == ref.lateral_support_force
+    assert _slave()._limb.muscles.frontal_support is False
+    for params, field in (({"frontal_support_margin": 0.7}, "frontal_support_margin"),
+                          ({"frontal_support_half_spacing": 0.001}, "frontal_support_half_spacing"),
+                          ({"frontal_support_tendon_offset": 0.05}, "frontal_support_tendon_offset"),
+                          ({"muscles": False}, "frontal_support")):
+        bad = _slave(frontal_support=True, **params)
+        assert bad._init_error is not None and field in bad._init_error
+        assert not bad.do_step(0.0, 1e-3)
