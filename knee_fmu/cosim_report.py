@@ -99,6 +99,10 @@ def gait_summary(result: CosimResult, body_mass: float, gait="Gait", knee="Knee"
     ham = _col(result, f"{gait}.hamstrings.force")
     if ham is not None:
         out["peak_hamstrings_force_N"] = float(np.nanmax(ham))
+    for side in ("medial", "lateral"):
+        sup = _col(result, f"{gait}.{side}_support.force")
+        if sup is not None:
+            out[f"peak_{side}_support_force_N"] = float(np.nanmax(sup))
     rot = _col(result, f"{knee}.tibia.internal_rotation")
     if rot is not None and np.any(st):
         out["stance_internal_rotation_range_deg"] = float(np.degrees(np.nanmax(rot[st]) - np.nanmin(rot[st])))

@@ -255,6 +255,21 @@ class Muscles:
     plantarflexor moment arm from their lines (the pull split gastrocnemius_medial_share : 1 - share). Its pull on
     the calcaneus enters the shank-foot load (tibia.load) and its knee flexor moment adds to the extensor moment
     the vastii balance (E + G r_k); the stance flexor moment it does not cover stays unbalanced.
+
+    frontal_support: the muscles keep both tibiofemoral compartments loaded against the frontal moment of the
+    motion (the lift-off criterion of Schipplein & Andriacchi 1991, J Orthop Res 9:113). From the load with all
+    other muscles (tibia frame, at the tibia origin), the compression along the tibia's axis C = F_y + Q and the
+    frontal moment M = M_x - z_q Q (z_q = frontal_support_tendon_offset: the patellar tendon pulls lateral of the knee
+    centre) give the compartments' estimate medial = (C + M / w) / 2, lateral = (C - M / w) / 2 (contact only, at
+    -w and +w; w = frontal_support_half_spacing). When one falls below f = frontal_support_margin body weights, the
+    group on that side (medial: gracilis line, a varus moment per N; lateral: biceps femoris long head line, a valgus
+    one; origins pelvis frame, insertions tibia frame, m at the reference subject) pulls the force S that brings it
+    to f, with the sagittal balance redone (S's flexor moment raises the vastii above their tone, or replaces
+    hamstrings force in swing): the estimate is piecewise linear in S (one break where the vastii leave their tone),
+    so S is exact; the two sides are solved in SUPPORT_PASSES Gauss-Seidel passes (both pull only when C < 2 f, or
+    when one side's pull unloads the other). S is decided on the nominal limb (no knee secondary motion; see
+    LimbEvaluator.values) and its pull applied along the line of the actual pose, added to tibia.load.
+    The estimate leaves out ligament tension (more compression: conservative) and the knee's axial coupling.
     """
     vastii_tone: float = 79.6
     medial_origin: tuple = _HAM_MEDIAL_ORIGIN
@@ -326,7 +341,8 @@ class LimbEvaluator:
     them (a required flexor moment is reported unbalanced); a :class:`Muscles`
     = the vastii at least at their tone and the hamstrings balancing the rest,
     their pull on the tibia added to the load (``hamstrings_force`` output); with its
-    ``gastrocnemius`` option the gastrocnemius' pull on the calcaneus too (``gastrocnemius_force``).
+    ``gastrocnemius`` option the gastrocnemius' pull on the calcaneus too (``gastrocnemius_force``); with its
+    ``frontal_support`` option the medial / lateral support pulls (``medial_support_force``, ``lateral_support_force``).
 
     evaluate(t, secondary, moment_arm) -> (vector in OUTPUT_FIELDS order, in_stance);
     values(...) the same as a list (the FMU's path); outputs(...) -> GaitOutputs.

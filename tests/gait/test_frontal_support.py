@@ -182,7 +182,7 @@ def test_support_forces_are_decided_on_the_nominal_limb(cycle, evaluators):
 
 def test_support_forces_over_the_cycle_are_physiological_and_continuous(cycle, evaluators):
     """Over the cycle: the medial group pulls in pre-swing and initial swing (55-75 % of the cycle, where the gracilis
-    and sartorius are active; Perry 1992) at most 0.5 body weight, the lateral group at most 0.5 body weight; both
+    and sartorius are active, as in textbook gait EMG) at most 0.5 body weight, the lateral group at most 0.5 body weight; both
     change by less than 40 N per 1 ms communication step (no on/off switching)."""
     _, _, on = evaluators
     bw = 77.5 * GRAVITY
