@@ -46,6 +46,8 @@ MIN_PLANTARFLEXOR_ARM = 1e-3
 MIN_SUPPORT_GAIN = 0.05
 #: Gauss-Seidel passes over the medial and lateral support (each pass solves each side exactly given the other)
 SUPPORT_PASSES = 3
+_SUPPORT, _SUP_MED, _SUP_LAT = PV["support"], PV["sup_med_origin_x"], PV["sup_lat_origin_x"]
+_SUP_ZQ, _SUP_GIVEN = PV["support_tendon_offset"], PV["support_given"]
 
 
 @njit
@@ -394,7 +396,7 @@ def limb_values(t, add, irot, ant, sup, lat, arm, pv, M, S, work, out):
     if pv[29] == 0.0:
         Q = max(E, 0.0) / arm
         unbalanced = max(-E, 0.0)
-    elif pv[56] != 0.0:
+    elif pv[_SUPPORT] != 0.0:
         # frontal support: the medial (gracilis line) or lateral (biceps femoris line) muscles pull just enough that
         # the compression C = Fy + Q keeps the margin on the compartment the frontal moment unloads, with the
         # sagittal balance (vastii, swing hamstrings) redone for their flexor moment
@@ -407,19 +409,19 @@ def limb_values(t, add, irot, ant, sup, lat, arm, pv, M, S, work, out):
                                                         t00, t01, t02, t10, t11, t12, t20, t21, t22)
         lux, luy, luz, lmx, lmy, lmz = _hamstrings_head(pv, 38, P, r1[9], r1[10], r1[11], Ox, Oy, Oz,
                                                         t00, t01, t02, t10, t11, t12, t20, t21, t22)
-        aux, auy, auz, amx, amy, amz = _hamstrings_head(pv, 59, P, r1[9], r1[10], r1[11], Ox, Oy, Oz,
+        aux, auy, auz, amx, amy, amz = _hamstrings_head(pv, _SUP_MED, P, r1[9], r1[10], r1[11], Ox, Oy, Oz,
                                                         t00, t01, t02, t10, t11, t12, t20, t21, t22)
-        bux, buy, buz, bmx, bmy, bmz = _hamstrings_head(pv, 65, P, r1[9], r1[10], r1[11], Ox, Oy, Oz,
+        bux, buy, buz, bmx, bmy, bmz = _hamstrings_head(pv, _SUP_LAT, P, r1[9], r1[10], r1[11], Ox, Oy, Oz,
                                                         t00, t01, t02, t10, t11, t12, t20, t21, t22)
         flex = -(share * (mmx * zx + mmy * zy + mmz * zz) + (1.0 - share) * (lmx * zx + lmy * zy + lmz * zz))
         c = (Eg, tone * arm, arm, tone, 1.0 if gyr > 0.0 else 0.0, flex,
              share * muy + (1.0 - share) * luy, share * mmx + (1.0 - share) * lmx,
              -(amx * zx + amy * zy + amz * zz), -(bmx * zx + bmy * zy + bmz * zz),
-             auy, amx, buy, bmx, FTy, MTx, pv[58], pv[71])
-        if pv[72] != 0.0:   # the forces decided on the nominal limb (LimbEvaluator.values)
-            Sm, Sl = pv[73], pv[74]
+             auy, amx, buy, bmx, FTy, MTx, pv[_SUPPORT + 2], pv[_SUP_ZQ])
+        if pv[_SUP_GIVEN] != 0.0:   # the forces decided on the nominal limb (LimbEvaluator.values)
+            Sm, Sl = pv[_SUP_GIVEN + 1], pv[_SUP_GIVEN + 2]
         else:
-            f = pv[57]
+            f = pv[_SUPPORT + 1]
             for _ in range(SUPPORT_PASSES):
                 Sm = _support_side(Sl, True, c, f)
                 Sl = _support_side(Sm, False, c, f)
