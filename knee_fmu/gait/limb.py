@@ -136,6 +136,7 @@ OUTPUT_FIELDS = (
     "tibia_moment.x", "tibia_moment.y", "tibia_moment.z",
     "unbalanced_flexor_moment", "extensor_moment", "phase",
     "grf.x", "grf.y", "grf.z", "hamstrings_force", "gastrocnemius_force",
+    "medial_support_force", "lateral_support_force",
 )
 
 
@@ -147,7 +148,8 @@ class GaitOutputs:
     knee_flexion rad; tibia_force (3,) N and tibia_moment (3,) N.m on the
     tibia at its origin, tibia frame; extensor_moment N.m; quadriceps_force N;
     unbalanced_flexor_moment N.m; phase 1; grf (3,) N ground; pose LimbPose at t;
-    hamstrings_force, gastrocnemius_force N (0 without :class:`Muscles` or its gastrocnemius).
+    hamstrings_force, gastrocnemius_force N (0 without :class:`Muscles` or its gastrocnemius);
+    medial_support_force, lateral_support_force N (0 without the frontal_support option of :class:`Muscles`).
     """
     femur_position: np.ndarray
     femur_rotation: tuple
@@ -163,6 +165,8 @@ class GaitOutputs:
     pose: LimbPose
     hamstrings_force: float = 0.0
     gastrocnemius_force: float = 0.0
+    medial_support_force: float = 0.0
+    lateral_support_force: float = 0.0
 
     @classmethod
     def from_vector(cls, vec, in_stance: bool, pose: LimbPose) -> "GaitOutputs":
@@ -170,7 +174,7 @@ class GaitOutputs:
         v = np.asarray(vec, float)
         return cls(v[0:3].copy(), tuple(float(x) for x in v[3:6]), float(v[6]), v[8:11].copy(), v[11:14].copy(),
                    float(v[15]), float(v[7]), float(v[14]), float(v[16]), bool(in_stance), v[17:20].copy(), pose,
-                   float(v[20]), float(v[21]))
+                   float(v[20]), float(v[21]), float(v[22]), float(v[23]))
 
 
 # OpenSim gait2392 hamstrings paths (Delp et al. 1990, IEEE Trans Biomed Eng 37:757; the path points of
@@ -207,6 +211,26 @@ _GAS_INSERTION = (-0.0419, -0.0103, 0.0025)          # calcaneal tuberosity, foo
 _GAS_SHARE = 0.373
 _GAS_MEDIAL_SHARE = 0.685
 
+# Frontal-plane support lines (gait2392_thelen2003muscle.osim, Delp et al. 1990; scaled by 0.9449 as the hamstrings).
+# Medial: the gracilis, the pes anserinus head running straight from the pelvis (origin grac_r-P1 on the inferior
+# pubic ramus; tibial point grac_r-P3 (-0.01943, -0.05153, -0.0358), the path's first tibial point beyond 25 deg of
+# flexion, where the medial condyle lifts off in pre-swing and initial swing); it stands for the pes anserinus group
+# (gracilis, sartorius, semitendinosus: gait2392 maximal isometric forces 162 + 156 + 410 N), whose tibial points lie
+# 23-40 mm medial of the knee centre. Lateral: the biceps femoris long head (bifemlh_r-P1, -P2, the lateral
+# hamstrings line above).
+_SUPPORT_MEDIAL_ORIGIN = (-0.0699, -0.1122, 0.0264)      # pelvis frame
+_SUPPORT_MEDIAL_INSERTION = (-0.0184, -0.0487, -0.0338)  # tibia frame
+#: half the medial-lateral distance between the compartments' centres of pressure of the default knee
+#: (models/default_knee.toml, `knee-fmu solve --force 0 760 0`: 19.4, 19.0, 19.0, 19.0 mm at 0, 20, 45, 60 deg)
+SUPPORT_HALF_SPACING = 0.019
+#: lateral offset (m) of the vastii's pull on the tibia in the frontal balance: the default knee's patellar tendon
+#: inserts 7-19 mm lateral of the knee centre (PTm, PTc, PTl); under compression alone its medial-minus-lateral
+#: contact force changes by -0.35 N per N of vastii force at 30-60 deg flexion (-0.14 to -0.16 at 0-15 deg), i.e. a
+#: valgus moment of 0.35 w = 6.6 mm per N (`knee_fmu.equilibrium.solve_equilibrium`, Fy 200-400 N, Q 80-300 N)
+SUPPORT_TENDON_OFFSET = 0.0066
+#: the smallest force on either compartment the frontal support keeps in its estimate, body weights
+SUPPORT_MARGIN = 0.03
+
 
 @dataclass(frozen=True)
 class Muscles:
@@ -231,6 +255,21 @@ class Muscles:
     plantarflexor moment arm from their lines (the pull split gastrocnemius_medial_share : 1 - share). Its pull on
     the calcaneus enters the shank-foot load (tibia.load) and its knee flexor moment adds to the extensor moment
     the vastii balance (E + G r_k); the stance flexor moment it does not cover stays unbalanced.
+
+    frontal_support: the muscles keep both tibiofemoral compartments loaded against the frontal moment of the
+    motion (the lift-off criterion of Schipplein & Andriacchi 1991, J Orthop Res 9:113). From the load with all
+    other muscles (tibia frame, at the tibia origin), the compression along the tibia's axis C = F_y + Q and the
+    frontal moment M = M_x - z_q Q (z_q = frontal_support_tendon_offset: the patellar tendon pulls lateral of the knee
+    centre) give the compartments' estimate medial = (C + M / w) / 2, lateral = (C - M / w) / 2 (contact only, at
+    -w and +w; w = frontal_support_half_spacing). When one falls below f = frontal_support_margin body weights, the
+    group on that side (medial: gracilis line, a varus moment per N; lateral: biceps femoris long head line, a valgus
+    one; origins pelvis frame, insertions tibia frame, m at the reference subject) pulls the force S that brings it
+    to f, with the sagittal balance redone (S's flexor moment raises the vastii above their tone, or replaces
+    hamstrings force in swing): the estimate is piecewise linear in S (one break where the vastii leave their tone),
+    so S is exact; the two sides are solved in SUPPORT_PASSES Gauss-Seidel passes (both pull only when C < 2 f, or
+    when one side's pull unloads the other). S is decided on the nominal limb (no knee secondary motion; see
+    LimbEvaluator.values) and its pull applied along the line of the actual pose, added to tibia.load.
+    The estimate leaves out ligament tension (more compression: conservative) and the knee's axial coupling.
     """
     vastii_tone: float = 79.6
     medial_origin: tuple = _HAM_MEDIAL_ORIGIN
@@ -244,6 +283,14 @@ class Muscles:
     gastrocnemius_insertion: tuple = _GAS_INSERTION
     gastrocnemius_share: float = _GAS_SHARE
     gastrocnemius_medial_share: float = _GAS_MEDIAL_SHARE
+    frontal_support: bool = False
+    frontal_support_margin: float = SUPPORT_MARGIN
+    frontal_support_half_spacing: float = SUPPORT_HALF_SPACING
+    frontal_support_tendon_offset: float = SUPPORT_TENDON_OFFSET
+    medial_support_origin: tuple = _SUPPORT_MEDIAL_ORIGIN
+    medial_support_insertion: tuple = _SUPPORT_MEDIAL_INSERTION
+    lateral_support_origin: tuple = _HAM_LATERAL_ORIGIN
+    lateral_support_insertion: tuple = _HAM_LATERAL_INSERTION
 
     def __post_init__(self):
         if not (math.isfinite(self.vastii_tone) and 0.0 <= self.vastii_tone <= 2000.0):
@@ -259,6 +306,16 @@ class Muscles:
             if not (math.isfinite(v) and 0.0 <= v <= 1.0):
                 raise InputError(f"{name} must be in [0, 1], got {v!r}")
         for name in ("gastrocnemius_medial_origin", "gastrocnemius_lateral_origin", "gastrocnemius_insertion"):
+            v = np.asarray(getattr(self, name), float)
+            if v.shape != (3,) or not np.all(np.isfinite(v)) or np.abs(v).max() > 0.5:
+                raise InputError(f"{name} must be 3 finite coordinates within 0.5 m, got {getattr(self, name)!r}")
+        if not (math.isfinite(self.frontal_support_margin) and 0.0 <= self.frontal_support_margin <= 0.5):
+            raise InputError(f"frontal_support_margin must be in [0, 0.5] body weights, got {self.frontal_support_margin!r}")
+        if not (math.isfinite(self.frontal_support_half_spacing) and 0.005 <= self.frontal_support_half_spacing <= 0.05):
+            raise InputError(f"frontal_support_half_spacing must be in [0.005, 0.05] m, got {self.frontal_support_half_spacing!r}")
+        if not (math.isfinite(self.frontal_support_tendon_offset) and -0.03 <= self.frontal_support_tendon_offset <= 0.03):
+            raise InputError(f"frontal_support_tendon_offset must be in [-0.03, 0.03] m, got {self.frontal_support_tendon_offset!r}")
+        for name in ("medial_support_origin", "medial_support_insertion", "lateral_support_origin", "lateral_support_insertion"):
             v = np.asarray(getattr(self, name), float)
             if v.shape != (3,) or not np.all(np.isfinite(v)) or np.abs(v).max() > 0.5:
                 raise InputError(f"{name} must be 3 finite coordinates within 0.5 m, got {getattr(self, name)!r}")
@@ -284,7 +341,8 @@ class LimbEvaluator:
     them (a required flexor moment is reported unbalanced); a :class:`Muscles`
     = the vastii at least at their tone and the hamstrings balancing the rest,
     their pull on the tibia added to the load (``hamstrings_force`` output); with its
-    ``gastrocnemius`` option the gastrocnemius' pull on the calcaneus too (``gastrocnemius_force``).
+    ``gastrocnemius`` option the gastrocnemius' pull on the calcaneus too (``gastrocnemius_force``); with its
+    ``frontal_support`` option the medial / lateral support pulls (``medial_support_force``, ``lateral_support_force``).
 
     evaluate(t, secondary, moment_arm) -> (vector in OUTPUT_FIELDS order, in_stance);
     values(...) the same as a list (the FMU's path); outputs(...) -> GaitOutputs.
@@ -339,8 +397,17 @@ class LimbEvaluator:
                 pv[44:47] = 1.0, muscles.gastrocnemius_share, muscles.gastrocnemius_medial_share
                 pv[47:56] = scale * np.r_[muscles.gastrocnemius_medial_origin, muscles.gastrocnemius_lateral_origin,
                                           muscles.gastrocnemius_insertion]
+            if muscles.frontal_support:
+                k = kernel.PV["support"]
+                # the half-spacing is the knee model's (not scaled with the subject)
+                pv[k:k + 3] = 1.0, muscles.frontal_support_margin * segments.body_mass * GRAVITY, muscles.frontal_support_half_spacing
+                pv[k + 3:k + 15] = scale * np.r_[muscles.medial_support_origin, muscles.medial_support_insertion,
+                                                 muscles.lateral_support_origin, muscles.lateral_support_insertion]
+                pv[kernel.PV["support_tendon_offset"]] = muscles.frontal_support_tendon_offset
         assert M.shape[1] == 3 * kernel.N_CHANNELS and len(OUTPUT_FIELDS) == kernel.N_OUT and S.shape[0] == 7
         self._pv = pv
+        self._support = muscles is not None and muscles.frontal_support
+        self._given = kernel.PV["support_given"]
         self._work = np.zeros(M.shape[0] + M.shape[1] + S.shape[1] + 7)
         self._out = np.zeros(kernel.N_OUT)
         self._kernel = kernel.limb_values
@@ -354,8 +421,19 @@ class LimbEvaluator:
             add = irot = ant = sup = lat = 0.0
         else:
             add, irot, ant, sup, lat = secondary
+        pv = self._pv
+        if self._support:
+            # the support forces are decided on the nominal limb (no knee secondary motion), as the centre of pressure
+            # is placed: a quasi-static knee that yields near lift-off would otherwise feed back through them
+            status = self._kernel(float(t), 0.0, 0.0, 0.0, 0.0, 0.0, r, pv, self._M, self._S, self._work, self._out)
+            if status < 0:
+                raise ValueError(f"non-finite gait output at t = {t:.6f} s")
+            g = self._given
+            pv[g:g + 3] = 1.0, self._out[22], self._out[23]
         status = self._kernel(float(t), float(add), float(irot), float(ant), float(sup), float(lat), r,
-                              self._pv, self._M, self._S, self._work, self._out)
+                              pv, self._M, self._S, self._work, self._out)
+        if self._support:
+            pv[self._given] = 0.0
         if status < 0:
             raise ValueError(f"non-finite gait output at t = {t:.6f} s")
         return self._out.tolist(), status == 1
