@@ -68,11 +68,15 @@ CAND_MARGIN = 1e-3      # m
 # The depth test costs an interpolation per face at a rescan: it is made only when the candidates before were used
 # at least FIELD_REUSE times (slow motion, as in a co-simulation); fast motion (cold starts, continuation) rescans with
 # the bounding plane alone.
-FIELD_MARGIN = 2e-3     # m
-# the bounding-plane margin on the height field (CAND_MARGIN on the planes): wider, since a candidate there costs only a
-# key test between scans, so that a scan (an interpolation per face) is needed less often
-FIELD_CAND_MARGIN = 2e-3    # m
-FIELD_BLOCK = 2
+# The margins trade the rescans' cost against the candidates' (a key test per candidate at every search, and an
+# interpolation per candidate whose key the pose bound has reached, more of them the older the keys): on the FMU
+# benchmark's sweep 1 mm (3 x 3 cells on the 1 mm grid of models/surface_knee.toml) gave a compiled solve of about
+# 60 us median / 73 us mean against 66 / 77 us with 2 mm (5 x 5 cells), 76 / 88 with 3 mm and 73 / 78 with 0.7 mm
+# (tools/fmu_step_ratio.py measures the FMU step the same way).
+FIELD_MARGIN = 1e-3     # m
+# the bounding-plane margin on the height field (CAND_MARGIN on the planes)
+FIELD_CAND_MARGIN = 1e-3    # m
+FIELD_BLOCK = 1
 FIELD_REUSE = 2
 CAND_VALID, CAND_V, CAND_S, CAND_O, CAND_RHO, CAND_COUNT, CAND_SCANS = 0, 1, 4, 5, 8, 9, 10   # cand_ref columns
 CAND_R0, CAND_P0, CAND_SLOPE_SET, CAND_USES, CAND_FINE = 12, 21, 24, 25, 26                # (height field)
