@@ -232,3 +232,28 @@ def test_surface_evaluate_with_and_without_the_face_data(surface_model):
             np.testing.assert_array_equal(j1, j2)
             for a, b in zip(rec[0], rec[1]):
                 np.testing.assert_array_equal(a, b)
+
+
+def test_surface_sweep_solves_do_not_depend_on_the_candidate_cache(surface_model):
+    """The compiled Newton over the FMU benchmark's sweep of warm solves on the height field (faces crossing cells, the
+    keys reused over many steps, fine and coarse rescans): the same solves, bit for bit, as with every candidate set
+    scanned anew before each solve (a second packed copy of the model, its cache invalidated every time)."""
+    from knee_fmu.bench import compiled_sweep
+
+    kept, fresh = pack(surface_model), pack(load_model(SURFACE_MODEL))
+    assert kept is not fresh
+    zero = np.zeros(3)
+    solves = compiled_sweep(surface_model, 150)
+    invalidate(kept)
+    scans0 = kept.cand_ref[:, kc.CAND_SCANS].copy()
+    for start, quad, tol, mtol, max_iter in solves:
+        args = (quad, zero, zero, tol, mtol, max_iter, STEP_LIMIT, MOMENT_WEIGHT)
+        a = newton(kept, start, *args)
+        invalidate(fresh)
+        b = newton(fresh, start, *args)
+        assert a[3] == 0
+        for x, y in zip(a, b):
+            np.testing.assert_array_equal(x, y)
+    # the kept cache was reused for most solves and rescanned for some
+    scans = kept.cand_ref[:, kc.CAND_SCANS] - scans0
+    assert np.all(scans >= 2) and np.all(scans < len(solves))
