@@ -206,8 +206,10 @@ def candidates(m, ci, R, p):
             e2 = (R[2] * o0 + R[5] * o1 + R[8] * o2) - (R0[2] * b0 + R0[5] * b1 + R0[8] * b2)
             turn, shift = np.sqrt(0.5 * dr), np.sqrt(e0 * e0 + e1 * e1 + e2 * e2) + 1e-12
             moved = turn * ref[ci, CAND_RHO] + shift
-        # a little below the margin: round-off of g itself (1e-16 m) and of the bound
-        if drift < 0.999 * margin and moved < 0.999 * min(FIELD_MARGIN, FIELD_BLOCK * m.surf_step):
+        # a little below the margin: round-off of g itself (1e-16 m) and of the bound; a coarse set reused FIELD_REUSE
+        # times (the motion has slowed) is rescanned fine, for the keys
+        upgrade = field and ref[ci, CAND_FINE] == 0.0 and ref[ci, CAND_USES] >= FIELD_REUSE
+        if drift < 0.999 * margin and moved < 0.999 * min(FIELD_MARGIN, FIELD_BLOCK * m.surf_step) and not upgrade:
             ref[ci, CAND_USES] += 1.0
             ref[ci, CAND_MOVED], ref[ci, CAND_SHIFT] = turn, shift
             return int(ref[ci, CAND_COUNT])
