@@ -68,11 +68,15 @@ CAND_MARGIN = 1e-3      # m
 # The depth test costs an interpolation per face at a rescan: it is made only when the candidates before were used
 # at least FIELD_REUSE times (slow motion, as in a co-simulation); fast motion (cold starts, continuation) rescans with
 # the bounding plane alone.
-FIELD_MARGIN = 2e-3     # m
-# the bounding-plane margin on the height field (CAND_MARGIN on the planes): wider, since a candidate there costs only a
-# key test between scans, so that a scan (an interpolation per face) is needed less often
-FIELD_CAND_MARGIN = 2e-3    # m
-FIELD_BLOCK = 2
+# The margins trade the rescans' cost against the candidates' (a key test per candidate at every search, and an
+# interpolation per candidate whose key the pose bound has reached, more of them the older the keys): on the FMU
+# benchmark's sweep 1 mm (3 x 3 cells on the 1 mm grid of models/surface_knee.toml) gave a compiled solve of about
+# 60 us median / 73 us mean against 66 / 77 us with 2 mm (5 x 5 cells), 76 / 88 with 3 mm and 73 / 78 with 0.7 mm
+# (tools/fmu_step_ratio.py measures the FMU step the same way).
+FIELD_MARGIN = 1e-3     # m
+# the bounding-plane margin on the height field (CAND_MARGIN on the planes)
+FIELD_CAND_MARGIN = 1e-3    # m
+FIELD_BLOCK = 1
 FIELD_REUSE = 2
 CAND_VALID, CAND_V, CAND_S, CAND_O, CAND_RHO, CAND_COUNT, CAND_SCANS = 0, 1, 4, 5, 8, 9, 10   # cand_ref columns
 CAND_R0, CAND_P0, CAND_SLOPE_SET, CAND_USES, CAND_FINE = 12, 21, 24, 25, 26                # (height field)
@@ -202,8 +206,10 @@ def candidates(m, ci, R, p):
             e2 = (R[2] * o0 + R[5] * o1 + R[8] * o2) - (R0[2] * b0 + R0[5] * b1 + R0[8] * b2)
             turn, shift = np.sqrt(0.5 * dr), np.sqrt(e0 * e0 + e1 * e1 + e2 * e2) + 1e-12
             moved = turn * ref[ci, CAND_RHO] + shift
-        # a little below the margin: round-off of g itself (1e-16 m) and of the bound
-        if drift < 0.999 * margin and moved < 0.999 * min(FIELD_MARGIN, FIELD_BLOCK * m.surf_step):
+        # a little below the margin: round-off of g itself (1e-16 m) and of the bound; a coarse set reused FIELD_REUSE
+        # times (the motion has slowed) is rescanned fine, for the keys
+        upgrade = field and ref[ci, CAND_FINE] == 0.0 and ref[ci, CAND_USES] >= FIELD_REUSE
+        if drift < 0.999 * margin and moved < 0.999 * min(FIELD_MARGIN, FIELD_BLOCK * m.surf_step) and not upgrade:
             ref[ci, CAND_USES] += 1.0
             ref[ci, CAND_MOVED], ref[ci, CAND_SHIFT] = turn, shift
             return int(ref[ci, CAND_COUNT])
