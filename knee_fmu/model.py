@@ -26,7 +26,9 @@ from .mechanics.meniscus import (
     MEN_HEIGHT,
     MEN_K,
     MEN_KAPPA,
+    MEN_KH,
     MEN_RIN,
+    MEN_SLACK,
     MEN_SLOPE,
     MEN_WIDTH,
     N_BLK_COLS,
@@ -256,7 +258,7 @@ _PACKED_TYPE = []
 #: the allowed values of tibia_surface.kind (Packed.surf_kind is the index)
 TIBIA_SURFACES = ("planes", "height_field")
 #: the allowed values of meniscus.kind (Packed.men_on is the index)
-MENISCUS_KINDS = ("none", "rim")
+MENISCUS_KINDS = ("none", "rim", "mobile")
 
 
 def _node_slope(h, axis):
@@ -431,6 +433,9 @@ def _read_meniscus(r, data):
         travel = r.get(c, "travel_per_90deg", p, kind=list, lo=-0.03, hi=0.03, unit="m", length=2) if "travel_per_90deg" in c \
             else np.zeros(2)
         row["centre_offset"], row["travel"] = off, travel
+        if kind == "mobile":    # the horns of a mobile meniscus (mechanics.meniscus.horn_energy)
+            row["horn_stiffness"] = r.get(c, "horn_stiffness", p, lo=1e3, hi=1e7, unit="N/m")
+            row["horn_slack"] = r.get(c, "horn_slack", p, lo=0.0, hi=0.01, unit="m")
         if all(v is not None for v in row.values()):
             s, w, h = math.tan(math.radians(row["slope_deg"])), row["transition"], row["height"]
             if h < s * w:
@@ -459,6 +464,7 @@ def _meniscus_geometry(rows, normals, centres_T, face_comp):
         geom[ci, MEN_SLOPE] = row["slope"]
         geom[ci, MEN_HEIGHT] = row["height"]
         geom[ci, MEN_K] = row["stiffness"]
+        geom[ci, MEN_KH], geom[ci, MEN_SLACK] = row.get("horn_stiffness", 0.0), row.get("horn_slack", 0.0)
     return geom
 
 
@@ -738,7 +744,7 @@ def load_model(path=None, femur_surface=None) -> KneeModel:
             raise ModelValidationError(path, r.problems)
         surface = dict(tibia_surface=surface_kind, surface_source=str(surface_path), surface_origin=grid[0],
                        surface_spacing=grid[1], surface_height=grid[2])
-    if meniscus_kind == "rim":
+    if meniscus_kind in ("rim", "mobile"):
         surface.update(meniscus=meniscus_kind, meniscus_geometry=_meniscus_geometry(meniscus_rows, normals, centres_T, mesh.face_compartment))
 
     names = LIGAMENT_NAMES

@@ -41,7 +41,16 @@ MEN_WIDTH = 6                    # m, transition width w (rounding of the wedge'
 MEN_SLOPE = 7                    # 1, wedge slope s (tan of the wedge angle)
 MEN_HEIGHT = 8                   # m, rim height h_max
 MEN_K = 9                        # N/m3, foundation stiffness
-N_MEN_GEOM = 10
+MEN_KH = 10                      # N/m, horn-attachment stiffness (kind "mobile"; 0 for "rim")
+MEN_SLACK = 11                   # m, the horns' free excursion (toe region) before they take up (kind "mobile")
+MEN_MX, MEN_MZ = 12, 13          # m, the mobile meniscus's displacement along its plane (tibia x, z): state, the last solution
+N_MEN_GEOM = 14
+N_MEN_LAW = 12                   # the law's columns (MEN_CX..MEN_SLACK), read into tuples
+# kind "mobile": the horns act from zero displacement with this fraction of MEN_KH (so that an unloaded meniscus has
+# one position), on top of their toe-then-linear law
+HORN_FLOOR = 0.02
+MOBILE_TOL = 1e-13               # m, the inner solve's step at convergence
+MOBILE_ITER = 60
 # Packed.men_block columns
 BLK_START, BLK_STOP, BLK_X, BLK_Y, BLK_Z, BLK_R, BLK_COMP = 0, 1, 2, 3, 4, 5, 6
 N_BLK_COLS = 7
@@ -209,10 +218,141 @@ def block_may_touch(geom, n, offset, flexion, R, p, centre, rad):
 
 
 @njit
+def law_tuple(row):
+    """A compartment's Packed.men_geom law columns (MEN_CX..MEN_SLACK) as a tuple (no array views in the face loops)."""
+    return (row[0], row[1], row[2], row[3], row[4], row[5], row[6], row[7], row[8], row[9], row[10], row[11])
+
+
+@njit
+def plane_shift(n, mx, mz):
+    """The displacement (3-tuple, tibia frame, m) along the plane of normal n whose x, z components are mx, mz."""
+    return (mx, -(n[0] * mx + n[2] * mz) / n[1], mz)
+
+
+@njit
+def horn_energy(kh, slack, mx, mz):
+    """Horn attachments of a mobile meniscus displaced by (mx, mz) (m, tibia x, z): energy (J), gradient (2, N) and
+    Hessian (xx, xz, zz; N/m). Radial law in s = |(mx, mz)|: stiffness HORN_FLOOR kh from zero, plus the toe region
+    of the ligaments (force kh s^2 / (2 slack) up to s = slack, then kh (s - slack / 2)), so that the meniscus travels
+    almost freely over its slack and is then held at kh."""
+    k0 = HORN_FLOOR * kh
+    sq = mx * mx + mz * mz
+    sd = np.sqrt(sq)
+    if slack <= 0.0:
+        e, de, dde = 0.5 * kh * sq, kh * sd, kh
+    elif sd <= slack:
+        e, de, dde = kh * sd * sq / (6.0 * slack), 0.5 * kh * sq / slack, kh * sd / slack
+    else:
+        e, de, dde = kh * (0.5 * sq - 0.5 * slack * sd + slack * slack / 6.0), kh * (sd - 0.5 * slack), kh
+    e += 0.5 * k0 * sq
+    de += k0 * sd
+    dde += k0
+    if sd < 1e-15:
+        return e, 0.0, 0.0, dde, 0.0, dde
+    ux, uz = mx / sd, mz / sd
+    c = de / sd                                        # tangential stiffness
+    return e, de * ux, de * uz, dde * ux * ux + c * (1.0 - ux * ux), (dde - c) * ux * uz, dde * uz * uz + c * (1.0 - uz * uz)
+
+
+@njit
+def rim_pass(m, ci, geom, n, offset, fl, R, p, sx, sy, sz):
+    """One real pass over compartment ci's faces with its rim displaced by (sx, sy, sz) along its plane (tibia frame):
+    (energy J, sum of the face forces on the tibia S (3, tibia frame, N), sum of their K = df/dt (9, N/m))."""
+    # t - s = R^T (c - p - R s): the blocks are culled at the shifted tibia origin
+    ps = (p[0] + R[0] * sx + R[1] * sy + R[2] * sz, p[1] + R[3] * sx + R[4] * sy + R[5] * sz, p[2] + R[6] * sx + R[7] * sy + R[8] * sz)
+    v = 0.0
+    S0, S1, S2 = 0.0, 0.0, 0.0
+    K = np.zeros(9)
+    blocks = m.men_block
+    for b in range(blocks.shape[0]):
+        if int(blocks[b, BLK_COMP]) != ci:
+            continue
+        if not block_may_touch(geom, n, offset, fl, R, ps, (blocks[b, BLK_X], blocks[b, BLK_Y], blocks[b, BLK_Z]), blocks[b, BLK_R]):
+            continue
+        for k in range(int(blocks[b, BLK_START]), int(blocks[b, BLK_STOP])):
+            i = m.men_order[k]
+            rx, ry, rz = m.face_centre[i, 0] - ps[0], m.face_centre[i, 1] - ps[1], m.face_centre[i, 2] - ps[2]
+            t = (R[0] * rx + R[3] * ry + R[6] * rz, R[1] * rx + R[4] * ry + R[7] * rz, R[2] * rx + R[5] * ry + R[8] * rz)
+            ok, f, Kf, d, g = rim_face_jet(geom, n, offset, fl, t, m.face_area[i])
+            if not ok:
+                continue
+            v += 0.5 * geom[MEN_K] * m.face_area[i] * g * d * d
+            S0, S1, S2 = S0 + f[0], S1 + f[1], S2 + f[2]
+            for j in range(9):
+                K[j] += Kf[j]
+    return v, (S0, S1, S2), K
+
+
+@njit
+def reduced_hessian(K, px, pz, hxx, hxz, hzz):
+    """P^T K P + horn Hessian (2x2 as xx, xz, zz) for P = [[1, 0], [px, pz], [0, 1]] (the plane's in-plane basis)."""
+    # K P columns
+    a0, a1 = K[0] + K[1] * px, K[3] + K[4] * px
+    b0, b1, b2 = K[2] + K[1] * pz, K[5] + K[4] * pz, K[8] + K[7] * pz
+    return a0 + px * a1 + hxx, b0 + px * b1 + hxz, b2 + pz * b1 + hzz
+
+
+@njit
+def mobile_solve(m, ci, geom, n, offset, fl, R, p):
+    """Equilibrium displacement (mx, mz) (m, tibia x, z, along the plane) of compartment ci's mobile meniscus at the real
+    pose: the minimum of the rim's energy plus the horns' (Newton's method on the 2 unknowns, from the stored last
+    solution, each step halved until the energy falls). Stores it in Packed.men_geom and returns
+    (mx, mz, hxx, hxz, hzz): the reduced Hessian d2(energy)/dm2 there (N/m)."""
+    kh, slack = geom[MEN_KH], geom[MEN_SLACK]
+    px, pz = -n[0] / n[1], -n[2] / n[1]
+    mx, mz = m.men_geom[ci, MEN_MX], m.men_geom[ci, MEN_MZ]
+    s3 = plane_shift(n, mx, mz)
+    v, S, K = rim_pass(m, ci, geom, n, offset, fl, R, p, s3[0], s3[1], s3[2])
+    eh, gx, gz, hxx, hxz, hzz = horn_energy(kh, slack, mx, mz)
+    energy = v + eh
+    for _ in range(MOBILE_ITER):
+        # d(energy)/dm = -P^T S + horn gradient
+        g0 = -(S[0] + px * S[1]) + gx
+        g1 = -(S[2] + pz * S[1]) + gz
+        a, b, c = reduced_hessian(K, px, pz, hxx, hxz, hzz)
+        det = a * c - b * b
+        if a <= 0.0 or det <= 0.0:
+            # not convex here: a gradient step scaled by the horns' stiffness
+            lam = HORN_FLOOR * kh + abs(a) + abs(c) + abs(b)
+            d0, d1 = -g0 / lam, -g1 / lam
+        else:
+            d0, d1 = -(c * g0 - b * g1) / det, -(a * g1 - b * g0) / det
+        step = np.sqrt(d0 * d0 + d1 * d1)
+        if step > 5e-4:                              # at most 0.5 mm per step
+            d0, d1 = d0 * 5e-4 / step, d1 * 5e-4 / step
+            step = 5e-4
+        accepted = False
+        newton = not (a <= 0.0 or det <= 0.0)
+        for _h in range(30):
+            nx, nz = mx + d0, mz + d1
+            s3 = plane_shift(n, nx, nz)
+            v2, S2, K2 = rim_pass(m, ci, geom, n, offset, fl, R, p, s3[0], s3[1], s3[2])
+            eh2, gx2, gz2, hxx2, hxz2, hzz2 = horn_energy(kh, slack, nx, nz)
+            # near the minimum the energy cannot resolve the step: a small Newton step is taken as it is
+            if v2 + eh2 <= energy or (newton and step < 1e-6) or step < MOBILE_TOL:
+                accepted = True
+                break
+            d0, d1, step = 0.5 * d0, 0.5 * d1, 0.5 * step
+        if not accepted:
+            break
+        mx, mz, energy = nx, nz, v2 + eh2
+        S, K, gx, gz, hxx, hxz, hzz = S2, K2, gx2, gz2, hxx2, hxz2, hzz2
+        if step < MOBILE_TOL:
+            break
+    m.men_geom[ci, MEN_MX], m.men_geom[ci, MEN_MZ] = mx, mz
+    a, b, c = reduced_hessian(K, px, pz, hxx, hxz, hzz)
+    return mx, mz, a, b, c
+
+
+@njit
 def meniscus_contact(m, R, pt, flexion, record, out_men):
     """Force and moment (femur frame, about the tibia origin pt) of the meniscal rims on the tibia at the pose
     R (9 complex), pt (3 complex), flexion (rad, complex); zeros when the model has none (Packed.men_on = 0).
-    Records per compartment into out_men (2, N_MEN_REC) when ``record``."""
+    Records per compartment into out_men (2, N_MEN_REC) when ``record``.
+
+    Kind "mobile" (men_on = 2): each rim first slides along its plane to its equilibrium m* (:func:`mobile_solve`, real
+    parts); the force is the rim's at m* (the horns act on the meniscus only). The complex step's imaginary part adds
+    the meniscus's own response, dm = H^-1 P^T sum K e (implicit function theorem on d(energy)/dm = 0)."""
     fx, fy, fz, mx, my, mz = 0j, 0j, 0j, 0j, 0j, 0j
     if m.men_on == 0:
         return fx, fy, fz, mx, my, mz
@@ -220,67 +360,110 @@ def meniscus_contact(m, R, pt, flexion, record, out_men):
     pr = (pt[0].real, pt[1].real, pt[2].real)
     fl = flexion.real
     # per compartment: the rim's numbers and its plane as tuples (no array views in the loop)
-    g0, g1 = m.men_geom[0], m.men_geom[1]
-    geoms = ((g0[0], g0[1], g0[2], g0[3], g0[4], g0[5], g0[6], g0[7], g0[8], g0[9]),
-             (g1[0], g1[1], g1[2], g1[3], g1[4], g1[5], g1[6], g1[7], g1[8], g1[9]))
+    geoms = (law_tuple(m.men_geom[0]), law_tuple(m.men_geom[1]))
     pn = m.plane_normal
     normals = ((pn[0, 0], pn[0, 1], pn[0, 2]), (pn[1, 0], pn[1, 1], pn[1, 2]))
+    mobile = m.men_on == 2
+    imaginary = flexion.imag != 0.0
+    for k in range(9):
+        imaginary = imaginary or R[k].imag != 0.0
+    for k in range(3):
+        imaginary = imaginary or pt[k].imag != 0.0
     blocks = m.men_block
-    for b in range(blocks.shape[0]):
-        ci = int(blocks[b, BLK_COMP])
-        geom = geoms[ci]
-        n = normals[ci]
-        offset = m.plane_offset[ci]
-        if not block_may_touch(geom, n, offset, fl, Rr, pr, (blocks[b, BLK_X], blocks[b, BLK_Y], blocks[b, BLK_Z]), blocks[b, BLK_R]):
-            continue
-        for k in range(int(blocks[b, BLK_START]), int(blocks[b, BLK_STOP])):
-            i = m.men_order[k]
-            sx, sy, sz = m.face_centre[i, 0] - pr[0], m.face_centre[i, 1] - pr[1], m.face_centre[i, 2] - pr[2]
-            tr = (Rr[0] * sx + Rr[3] * sy + Rr[6] * sz, Rr[1] * sx + Rr[4] * sy + Rr[7] * sz, Rr[2] * sx + Rr[5] * sy + Rr[8] * sz)
-            ok, fr, K, d, g = rim_face_jet(geom, n, offset, fl, tr, m.face_area[i])
-            if not ok:
+    for ci in range(2):
+        geom, n, offset = geoms[ci], normals[ci], m.plane_offset[ci]
+        s3 = (0.0, 0.0, 0.0)
+        dmx, dmz = 0.0, 0.0
+        px, pz = -n[0] / n[1], -n[2] / n[1]
+        if mobile:
+            smx, smz, ha, hb, hc = mobile_solve(m, ci, geom, n, offset, fl, Rr, pr)
+            s3 = plane_shift(n, smx, smz)
+        ps = (pr[0] + Rr[0] * s3[0] + Rr[1] * s3[1] + Rr[2] * s3[2], pr[1] + Rr[3] * s3[0] + Rr[4] * s3[1] + Rr[5] * s3[2],
+              pr[2] + Rr[6] * s3[0] + Rr[7] * s3[1] + Rr[8] * s3[2])
+        for sweep in range(2):
+            if sweep == 0 and not (mobile and imaginary):
                 continue
-            rx, ry, rz = m.face_centre[i, 0] - pt[0], m.face_centre[i, 1] - pt[1], m.face_centre[i, 2] - pt[2]
-            t = (R[0] * rx + R[3] * ry + R[6] * rz, R[1] * rx + R[4] * ry + R[7] * rz, R[2] * rx + R[5] * ry + R[8] * rz)
-            # the complex step's imaginary part of t, the centre's travel with a complex flexion included
-            e0 = t[0].imag - flexion.imag * geom[MEN_DCX]
-            e1 = t[1].imag
-            e2 = t[2].imag - flexion.imag * geom[MEN_DCZ]
-            f = (complex(fr[0], K[0] * e0 + K[1] * e1 + K[2] * e2), complex(fr[1], K[3] * e0 + K[4] * e1 + K[5] * e2),
-                 complex(fr[2], K[6] * e0 + K[7] * e1 + K[8] * e2))
-            if record:
-                fn = geom[MEN_K] * m.face_area[i] * g * d
-                out_men[ci, REC_FORCE] += fn
-                # the face centre moved onto the rim surface along the plane normal
-                out_men[ci, REC_COP_X] += fn * (tr[0] + d * n[0])
-                out_men[ci, REC_COP_Y] += fn * (tr[1] + d * n[1])
-                out_men[ci, REC_COP_Z] += fn * (tr[2] + d * n[2])
-                out_men[ci, REC_AREA] += m.face_area[i]
-                out_men[ci, REC_PEAK] = max(out_men[ci, REC_PEAK], geom[MEN_K] * g * d)
-                out_men[ci, REC_FACES] += 1.0
-            # tibia frame -> femur frame
-            gx = R[0] * f[0] + R[1] * f[1] + R[2] * f[2]
-            gy = R[3] * f[0] + R[4] * f[1] + R[5] * f[2]
-            gz = R[6] * f[0] + R[7] * f[1] + R[8] * f[2]
-            fx += gx
-            fy += gy
-            fz += gz
-            mx += ry * gz - rz * gy
-            my += rz * gx - rx * gz
-            mz += rx * gy - ry * gx
+            KE0, KE1, KE2 = 0.0, 0.0, 0.0
+            for b in range(blocks.shape[0]):
+                if int(blocks[b, BLK_COMP]) != ci:
+                    continue
+                if not block_may_touch(geom, n, offset, fl, Rr, ps, (blocks[b, BLK_X], blocks[b, BLK_Y], blocks[b, BLK_Z]), blocks[b, BLK_R]):
+                    continue
+                for k in range(int(blocks[b, BLK_START]), int(blocks[b, BLK_STOP])):
+                    i = m.men_order[k]
+                    sx, sy, sz = m.face_centre[i, 0] - ps[0], m.face_centre[i, 1] - ps[1], m.face_centre[i, 2] - ps[2]
+                    tr = (Rr[0] * sx + Rr[3] * sy + Rr[6] * sz, Rr[1] * sx + Rr[4] * sy + Rr[7] * sz, Rr[2] * sx + Rr[5] * sy + Rr[8] * sz)
+                    ok, fr, K, d, g = rim_face_jet(geom, n, offset, fl, tr, m.face_area[i])
+                    if not ok:
+                        continue
+                    rx, ry, rz = m.face_centre[i, 0] - pt[0], m.face_centre[i, 1] - pt[1], m.face_centre[i, 2] - pt[2]
+                    t = (R[0] * rx + R[3] * ry + R[6] * rz, R[1] * rx + R[4] * ry + R[7] * rz, R[2] * rx + R[5] * ry + R[8] * rz)
+                    # the complex step's imaginary part of t, the centre's travel with a complex flexion included
+                    e0 = t[0].imag - flexion.imag * geom[MEN_DCX]
+                    e1 = t[1].imag
+                    e2 = t[2].imag - flexion.imag * geom[MEN_DCZ]
+                    if sweep == 0:
+                        KE0 += K[0] * e0 + K[1] * e1 + K[2] * e2
+                        KE1 += K[3] * e0 + K[4] * e1 + K[5] * e2
+                        KE2 += K[6] * e0 + K[7] * e1 + K[8] * e2
+                        continue
+                    # the meniscus's own response moves the face relative to the rim by -P dm
+                    e0, e1, e2 = e0 - dmx, e1 - (px * dmx + pz * dmz), e2 - dmz
+                    f = (complex(fr[0], K[0] * e0 + K[1] * e1 + K[2] * e2), complex(fr[1], K[3] * e0 + K[4] * e1 + K[5] * e2),
+                         complex(fr[2], K[6] * e0 + K[7] * e1 + K[8] * e2))
+                    if record:
+                        fn = geom[MEN_K] * m.face_area[i] * g * d
+                        out_men[ci, REC_FORCE] += fn
+                        # the face centre moved onto the rim surface along the plane normal, in the tibia frame
+                        out_men[ci, REC_COP_X] += fn * (tr[0] + d * n[0] + s3[0])
+                        out_men[ci, REC_COP_Y] += fn * (tr[1] + d * n[1] + s3[1])
+                        out_men[ci, REC_COP_Z] += fn * (tr[2] + d * n[2] + s3[2])
+                        out_men[ci, REC_AREA] += m.face_area[i]
+                        out_men[ci, REC_PEAK] = max(out_men[ci, REC_PEAK], geom[MEN_K] * g * d)
+                        out_men[ci, REC_FACES] += 1.0
+                    # tibia frame -> femur frame
+                    gx = R[0] * f[0] + R[1] * f[1] + R[2] * f[2]
+                    gy = R[3] * f[0] + R[4] * f[1] + R[5] * f[2]
+                    gz = R[6] * f[0] + R[7] * f[1] + R[8] * f[2]
+                    fx += gx
+                    fy += gy
+                    fz += gz
+                    mx += ry * gz - rz * gy
+                    my += rz * gx - rx * gz
+                    mz += rx * gy - ry * gx
+            if sweep == 0:
+                # H dm = P^T sum K e
+                r0, r1 = KE0 + px * KE1, KE2 + pz * KE1
+                det = ha * hc - hb * hb
+                dmx, dmz = (hc * r0 - hb * r1) / det, (ha * r1 - hb * r0) / det
     return fx, fy, fz, mx, my, mz
 
 
 @njit
 def meniscus_energy(m, R, pt, flexion):
-    """Elastic energy (J) of the meniscal rims at the pose (complex; for Q = -dV/dq checks): every face scanned."""
+    """Elastic energy (J) of the meniscal rims at the pose (complex; for Q = -dV/dq checks): every face scanned; a mobile
+    meniscus at its equilibrium displacement (solved at the real parts), with its horns' energy."""
     v = 0j
     if m.men_on == 0:
         return v
+    shifts = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    if m.men_on == 2:
+        Rr = (R[0].real, R[1].real, R[2].real, R[3].real, R[4].real, R[5].real, R[6].real, R[7].real, R[8].real)
+        pr = (pt[0].real, pt[1].real, pt[2].real)
+        pn = m.plane_normal
+        s = []
+        for ci in range(2):
+            geom = law_tuple(m.men_geom[ci])
+            n = (pn[ci, 0], pn[ci, 1], pn[ci, 2])
+            smx, smz, _, _, _ = mobile_solve(m, ci, geom, n, m.plane_offset[ci], flexion.real, Rr, pr)
+            v += horn_energy(geom[MEN_KH], geom[MEN_SLACK], smx, smz)[0]
+            s.append(plane_shift(n, smx, smz))
+        shifts = (s[0], s[1])
     for i in range(m.face_area.shape[0]):
         ci = m.face_comp[i]
+        sh = shifts[ci]
         rx, ry, rz = m.face_centre[i, 0] - pt[0], m.face_centre[i, 1] - pt[1], m.face_centre[i, 2] - pt[2]
-        t = (R[0] * rx + R[3] * ry + R[6] * rz, R[1] * rx + R[4] * ry + R[7] * rz, R[2] * rx + R[5] * ry + R[8] * rz)
+        t = (R[0] * rx + R[3] * ry + R[6] * rz - sh[0], R[1] * rx + R[4] * ry + R[7] * rz - sh[1], R[2] * rx + R[5] * ry + R[8] * rz - sh[2])
         n = (m.plane_normal[ci, 0], m.plane_normal[ci, 1], m.plane_normal[ci, 2])
         ok, e, _, _, _ = rim_face(m.men_geom[ci], n, m.plane_offset[ci], flexion, t, m.face_area[i])
         if ok:
@@ -321,7 +504,11 @@ def meniscus_jacobian(m, q, jac):
     pass (the complex step of :func:`meniscus_contact` through the assembly costs six): per face r = c - p, t = R^T r,
     tibia-frame force f(t) with K = df/dt (:func:`rim_face_jet`), F = R f, M = r x F; dt/dq_j = -R^T (e_j x r) for the
     rotations (dF gains e_j x F), -R^T u_k for the translations (dM gains -u_k x F); Q = (E^T M, F). The same numbers
-    as the complex step, for a caller that leaves the rims out of its complex passes."""
+    as the complex step, for a caller that leaves the rims out of its complex passes.
+
+    A mobile meniscus (men_on = 2) adds its response to the pose, the Schur complement of the energy in (q, m):
+    dQ/dq += -B H^-1 P^T A, with A_j = sum K dt/dq_j, B the generalized force of the face forces K P per unit
+    meniscus displacement, H the reduced Hessian of :func:`mobile_solve` (meniscus at its stored solution)."""
     if m.men_on == 0:
         return
     Rc, pc, Ec = tibia_pose(q.astype(np.complex128), m.knee_centre)
@@ -330,32 +517,82 @@ def meniscus_jacobian(m, q, jac):
     e1 = (Ec[1].real, Ec[4].real, Ec[7].real)       # adduction rate axis (femur frame)
     e2 = (Ec[2].real, Ec[5].real, Ec[8].real)       # internal-rotation rate axis
     fl = q[0]
-    g0, g1 = m.men_geom[0], m.men_geom[1]
-    geoms = ((g0[0], g0[1], g0[2], g0[3], g0[4], g0[5], g0[6], g0[7], g0[8], g0[9]),
-             (g1[0], g1[1], g1[2], g1[3], g1[4], g1[5], g1[6], g1[7], g1[8], g1[9]))
+    geoms = (law_tuple(m.men_geom[0]), law_tuple(m.men_geom[1]))
     pn = m.plane_normal
     normals = ((pn[0, 0], pn[0, 1], pn[0, 2]), (pn[1, 0], pn[1, 1], pn[1, 2]))
+    mobile = m.men_on == 2
     blocks = m.men_block
     mcx, mcy, mcz = 0.0, 0.0, 0.0
-    for b in range(blocks.shape[0]):
-        ci = int(blocks[b, BLK_COMP])
+    A = np.zeros((3, 5))
+    B = np.zeros((5, 2))
+    for ci in range(2):
         geom, n, offset = geoms[ci], normals[ci], m.plane_offset[ci]
-        if not block_may_touch(geom, n, offset, fl, R, p, (blocks[b, BLK_X], blocks[b, BLK_Y], blocks[b, BLK_Z]), blocks[b, BLK_R]):
-            continue
-        for k in range(int(blocks[b, BLK_START]), int(blocks[b, BLK_STOP])):
-            i = m.men_order[k]
-            rx, ry, rz = m.face_centre[i, 0] - p[0], m.face_centre[i, 1] - p[1], m.face_centre[i, 2] - p[2]
-            t = (R[0] * rx + R[3] * ry + R[6] * rz, R[1] * rx + R[4] * ry + R[7] * rz, R[2] * rx + R[5] * ry + R[8] * rz)
-            ok, f, K, _, _ = rim_face_jet(geom, n, offset, fl, t, m.face_area[i])
-            if not ok:
+        s3 = (0.0, 0.0, 0.0)
+        px, pz = -n[0] / n[1], -n[2] / n[1]
+        if mobile:
+            smx, smz, ha, hb, hc = mobile_solve(m, ci, geom, n, offset, fl, R, p)
+            s3 = plane_shift(n, smx, smz)
+            A[:, :] = 0.0
+            B[:, :] = 0.0
+        ps = (p[0] + R[0] * s3[0] + R[1] * s3[1] + R[2] * s3[2], p[1] + R[3] * s3[0] + R[4] * s3[1] + R[5] * s3[2],
+              p[2] + R[6] * s3[0] + R[7] * s3[1] + R[8] * s3[2])
+        for b in range(blocks.shape[0]):
+            if int(blocks[b, BLK_COMP]) != ci:
                 continue
-            Fx = R[0] * f[0] + R[1] * f[1] + R[2] * f[2]
-            Fy = R[3] * f[0] + R[4] * f[1] + R[5] * f[2]
-            Fz = R[6] * f[0] + R[7] * f[1] + R[8] * f[2]
-            mcx += ry * Fz - rz * Fy
-            mcy += rz * Fx - rx * Fz
-            mcz += rx * Fy - ry * Fx
-            add_tibia_point_force_jacobian(jac, R, e1, e2, (rx, ry, rz), (Fx, Fy, Fz), K)
+            if not block_may_touch(geom, n, offset, fl, R, ps, (blocks[b, BLK_X], blocks[b, BLK_Y], blocks[b, BLK_Z]), blocks[b, BLK_R]):
+                continue
+            for k in range(int(blocks[b, BLK_START]), int(blocks[b, BLK_STOP])):
+                i = m.men_order[k]
+                sx, sy, sz = m.face_centre[i, 0] - ps[0], m.face_centre[i, 1] - ps[1], m.face_centre[i, 2] - ps[2]
+                t = (R[0] * sx + R[3] * sy + R[6] * sz, R[1] * sx + R[4] * sy + R[7] * sz, R[2] * sx + R[5] * sy + R[8] * sz)
+                ok, f, K, _, _ = rim_face_jet(geom, n, offset, fl, t, m.face_area[i])
+                if not ok:
+                    continue
+                rx, ry, rz = m.face_centre[i, 0] - p[0], m.face_centre[i, 1] - p[1], m.face_centre[i, 2] - p[2]
+                Fx = R[0] * f[0] + R[1] * f[1] + R[2] * f[2]
+                Fy = R[3] * f[0] + R[4] * f[1] + R[5] * f[2]
+                Fz = R[6] * f[0] + R[7] * f[1] + R[8] * f[2]
+                mcx += ry * Fz - rz * Fy
+                mcy += rz * Fx - rx * Fz
+                mcz += rx * Fy - ry * Fx
+                add_tibia_point_force_jacobian(jac, R, e1, e2, (rx, ry, rz), (Fx, Fy, Fz), K)
+                if not mobile:
+                    continue
+                for j in range(5):
+                    if j < 2:
+                        e = e1 if j == 0 else e2
+                        vx, vy, vz = e[1] * rz - e[2] * ry, e[2] * rx - e[0] * rz, e[0] * ry - e[1] * rx
+                    else:
+                        vx, vy, vz = 1.0 if j == 2 else 0.0, 1.0 if j == 3 else 0.0, 1.0 if j == 4 else 0.0
+                    dtx = -(R[0] * vx + R[3] * vy + R[6] * vz)
+                    dty = -(R[1] * vx + R[4] * vy + R[7] * vz)
+                    dtz = -(R[2] * vx + R[5] * vy + R[8] * vz)
+                    A[0, j] += K[0] * dtx + K[1] * dty + K[2] * dtz
+                    A[1, j] += K[3] * dtx + K[4] * dty + K[5] * dtz
+                    A[2, j] += K[6] * dtx + K[7] * dty + K[8] * dtz
+                for c in range(2):
+                    # df = K P[:, c], F = R df, M = r x F
+                    ux, uy, uz = (1.0, px, 0.0) if c == 0 else (0.0, pz, 1.0)
+                    dfx = K[0] * ux + K[1] * uy + K[2] * uz
+                    dfy = K[3] * ux + K[4] * uy + K[5] * uz
+                    dfz = K[6] * ux + K[7] * uy + K[8] * uz
+                    dFx = R[0] * dfx + R[1] * dfy + R[2] * dfz
+                    dFy = R[3] * dfx + R[4] * dfy + R[5] * dfz
+                    dFz = R[6] * dfx + R[7] * dfy + R[8] * dfz
+                    dMx, dMy, dMz = ry * dFz - rz * dFy, rz * dFx - rx * dFz, rx * dFy - ry * dFx
+                    B[0, c] += e1[0] * dMx + e1[1] * dMy + e1[2] * dMz
+                    B[1, c] += e2[0] * dMx + e2[1] * dMy + e2[2] * dMz
+                    B[2, c] += dFx
+                    B[3, c] += dFy
+                    B[4, c] += dFz
+        if mobile:
+            det = ha * hc - hb * hb
+            for j in range(5):
+                r0 = A[0, j] + px * A[1, j]
+                r1 = A[2, j] + pz * A[1, j]
+                d0, d1 = (hc * r0 - hb * r1) / det, (ha * r1 - hb * r0) / det
+                for row in range(5):
+                    jac[row, j] -= B[row, 0] * d0 + B[row, 1] * d1
     # the rotation axis depends on the adduction: d e2 / d(adduction) . M
     cz, sz = np.cos(-q[0]), np.sin(-q[0])
     cx, sx = np.cos(q[1]), np.sin(q[1])

@@ -203,3 +203,121 @@ def test_analytic_rim_jacobian_is_the_complex_step(models):
     mn.meniscus_jacobian(m, q, jac)
     assert np.abs(cs).max() > 1e4
     assert np.allclose(jac, cs, rtol=1e-9, atol=1e-9 * np.abs(cs).max())
+
+
+# --- mobile menisci (kind "mobile"): the rims slide along their planes, held by the horn attachments ---
+
+MOBILE = RIM.replace('travel_per_90deg = [-0.0055, 0.0]', 'travel_per_90deg = [-0.0055, 0.0]\nhorn_stiffness = 6.0e4\nhorn_slack = 0.002') \
+    .replace('travel_per_90deg = [-0.0076, 0.0]', 'travel_per_90deg = [-0.0076, 0.0]\nhorn_stiffness = 3.0e4\nhorn_slack = 0.003')
+
+
+@pytest.fixture(scope="module")
+def mobile(tmp_path_factory):
+    d = tmp_path_factory.mktemp("mobile")
+    return load_model(_write(d, "mobile.toml", MOBILE.format(kind="mobile")))
+
+
+def test_horn_law_values_and_derivatives():
+    kh, slack = 5.0e4, 0.002
+    k0 = mn.HORN_FLOOR * kh
+    # toe region: force kh s^2 / (2 slack) + k0 s; linear beyond: kh (s - slack / 2) + k0 s
+    for s, force in ((0.001, kh * 0.001 ** 2 / (2 * slack) + k0 * 0.001), (0.003, kh * (0.003 - slack / 2) + k0 * 0.003)):
+        e, gx, gz, hxx, hxz, hzz = mn.horn_energy(kh, slack, 0.6 * s, 0.8 * s)
+        assert np.hypot(gx, gz) == pytest.approx(force, rel=1e-12)
+        assert (gx / gz) == pytest.approx(0.75)                  # radial
+    assert mn.horn_energy(kh, slack, 0.0, 0.0)[0] == 0.0
+    # energy, gradient and Hessian consistent (central differences), C1 across s = slack
+    h = 1e-8
+    for mx, mz in ((0.0012, -0.0004), (0.0018, 0.0015), (-0.002, 0.0001)):
+        e, gx, gz, hxx, hxz, hzz = mn.horn_energy(kh, slack, mx, mz)
+        ex = (mn.horn_energy(kh, slack, mx + h, mz)[0] - mn.horn_energy(kh, slack, mx - h, mz)[0]) / (2 * h)
+        ez = (mn.horn_energy(kh, slack, mx, mz + h)[0] - mn.horn_energy(kh, slack, mx, mz - h)[0]) / (2 * h)
+        assert ex == pytest.approx(gx, rel=1e-6) and ez == pytest.approx(gz, rel=1e-6)
+        gxx = (mn.horn_energy(kh, slack, mx + h, mz)[1] - mn.horn_energy(kh, slack, mx - h, mz)[1]) / (2 * h)
+        gxz = (mn.horn_energy(kh, slack, mx, mz + h)[1] - mn.horn_energy(kh, slack, mx, mz - h)[1]) / (2 * h)
+        gzz = (mn.horn_energy(kh, slack, mx, mz + h)[2] - mn.horn_energy(kh, slack, mx, mz - h)[2]) / (2 * h)
+        assert np.allclose([gxx, gxz, gzz], [hxx, hxz, hzz], rtol=1e-5, atol=1e-3)
+    lo, hi = mn.horn_energy(kh, slack, slack - 1e-12, 0.0), mn.horn_energy(kh, slack, slack + 1e-12, 0.0)
+    assert lo[0] == pytest.approx(hi[0], abs=1e-9) and lo[1] == pytest.approx(hi[1], rel=1e-6)
+
+
+def _loaded(model):
+    load = TibiaLoad(force=(0.0, 1000.0, 0.0), moment=(0.0, 4.0, 0.0))
+    return load, solve_equilibrium(model, np.radians(10.0), load=load)
+
+
+def test_mobile_meniscus_sits_where_the_horns_balance_the_rim(mobile):
+    from knee_fmu.mechanics.contact import real_pose
+
+    load, res = _loaded(mobile)
+    m = pack(mobile)
+    assert m.men_on == 2
+    assert np.all(res.solution.con[:, assembly.CON_MENISCUS] > 1.0)
+    R, p = real_pose(m, res.q)
+    moved = 0.0
+    for ci in (0, 1):
+        geom, n, offset = mn.law_tuple(m.men_geom[ci]), tuple(m.plane_normal[ci]), m.plane_offset[ci]
+        smx, smz, a, b, c = mn.mobile_solve(m, ci, geom, n, offset, res.q[0], R, p)
+        s3 = mn.plane_shift(n, smx, smz)
+        assert abs(n[0] * s3[0] + n[1] * s3[1] + n[2] * s3[2]) < 1e-15          # along the plane
+        _, S, _ = mn.rim_pass(m, ci, geom, n, offset, res.q[0], R, p, *s3)
+        _, gx, gz, _, _, _ = mn.horn_energy(geom[mn.MEN_KH], geom[mn.MEN_SLACK], smx, smz)
+        px, pz = -n[0] / n[1], -n[2] / n[1]
+        # the femur's push on the meniscus along the plane (P^T S) is what the horns hold
+        push = (S[0] + px * S[1], S[2] + pz * S[1])
+        assert np.hypot(gx - push[0], gz - push[1]) < 1e-6 * max(1.0, np.hypot(*push))
+        assert a > 0 and a * c - b * b > 0                                      # a minimum
+        moved = max(moved, np.hypot(smx, smz))
+    assert moved > 1e-4                                                          # it does move (m)
+
+
+def test_mobile_forces_are_minus_the_energy_gradient(mobile):
+    load, res = _loaded(mobile)
+    m, q = pack(mobile), res.q
+    Q = assembly.generalized(m, q.astype(complex), mobile.quadriceps_tone, np.zeros(3), np.zeros(3), assembly.contact_faces(m, q),
+                             assembly.NO_MOMENTS, np.empty((0, assembly.N_LIG_COLS)), np.empty((0, assembly.N_CON_COLS)), np.empty(0))
+    h = 1e-7
+    for j in range(1, 6):
+        dq = np.zeros(7)
+        dq[j] = h
+        tone = mobile.quadriceps_tone
+        grad = (sum(potential_energies(mobile, q + dq, tone)) - sum(potential_energies(mobile, q - dq, tone))) / (2 * h)
+        assert Q[j].real == pytest.approx(-grad, rel=1e-5, abs=1e-4)
+
+
+def test_mobile_analytic_jacobian_is_the_complex_step(mobile):
+    from knee_fmu.mechanics.kinematics import tibia_pose
+
+    load, res = _loaded(mobile)
+    m, q = pack(mobile), res.q
+
+    def rim_residual(qc):
+        R, p, E = tibia_pose(qc, m.knee_centre)
+        fx, fy, fz, mx, my, mz = mn.meniscus_contact(m, R, p, qc[0], False, np.empty((0, mn.N_MEN_REC)))
+        return np.array([E[1] * mx + E[4] * my + E[7] * mz, E[2] * mx + E[5] * my + E[8] * mz, fx, fy, fz, 0j])
+
+    cs = np.zeros((6, 6))
+    for j in range(6):
+        qc = q.astype(complex)
+        qc[1 + j] += 1e-20j
+        cs[:, j] = rim_residual(qc).imag / 1e-20
+    jac = np.zeros((6, 6))
+    mn.meniscus_jacobian(m, q, jac)
+    assert np.abs(cs).max() > 1e4
+    assert np.allclose(jac, cs, rtol=1e-9, atol=1e-9 * np.abs(cs).max())
+    # whole residual: the solver's analytic Jacobian against the assembly's complex-step reference
+    active = assembly.contact_faces(m, q)
+    ref = assembly.jacobian(m, q, mobile.quadriceps_tone, np.array(load.force, float), np.array(load.moment, float), active)
+    _, an, _, _, _ = assembly.residual_jacobian(m, q, mobile.quadriceps_tone, np.array(load.force, float), np.array(load.moment, float), True)
+    assert np.allclose(an, ref, rtol=1e-7, atol=1e-7 * np.abs(ref).max())
+
+
+def test_mobile_meniscus_loader_needs_its_horns(tmp_path):
+    path = _write(tmp_path, "bad.toml", MOBILE.format(kind="mobile").replace("horn_slack = 0.002\n", "", 1))
+    with pytest.raises(ModelValidationError) as info:
+        load_model(path)
+    assert "meniscus.medial" in str(info.value) and "horn_slack" in str(info.value)
+    path = _write(tmp_path, "bad2.toml", MOBILE.format(kind="mobile").replace("horn_stiffness = 6.0e4", "horn_stiffness = -1.0", 1))
+    with pytest.raises(ModelValidationError) as info:
+        load_model(path)
+    assert "meniscus.medial.horn_stiffness = -1.0" in str(info.value)
