@@ -119,7 +119,7 @@ class KneeModel:
     surface_origin: np.ndarray = field(default_factory=lambda: np.zeros((2, 2)))      # (2, 2) m, grid (x0, z0) per compartment, tibia frame
     surface_spacing: float = 1.0           # m, grid step (both axes)
     surface_height: np.ndarray = field(default_factory=lambda: np.zeros((2, 1, 1)))   # (2, nx, nz) m, tibia-frame y; NaN = no surface
-    # meniscal rims on the tibial planes (mechanics.meniscus): "none" or "rim"; geometry (2, N_MEN_GEOM) per compartment
+    # meniscal rims on the tibial planes (mechanics.meniscus): "none", "rim" or "mobile"; geometry (2, N_MEN_GEOM) per compartment
     meniscus: str = "none"
     meniscus_geometry: np.ndarray = field(default_factory=lambda: np.zeros((2, N_MEN_GEOM)))
 
@@ -410,8 +410,8 @@ _MENISCUS_KEYS = (("inner_radius", 0.002, 0.03, "m"), ("inner_radius_ml", 0.002,
 
 
 def _read_meniscus(r, data):
-    """The [meniscus] table: kind ("none" or "rim"), and per compartment a dict of the rim's numbers (SI, radians), with
-    the problems appended to the reader. Returns (kind, {compartment: dict} or None)."""
+    """The [meniscus] table: kind ("none", "rim" or "mobile": also horn_stiffness, horn_slack), and per compartment a dict
+    of the rim's numbers (SI, radians), with the problems appended to the reader. Returns (kind, {compartment: dict} or None)."""
     t = data.get("meniscus", {})
     if not isinstance(t, dict):
         r.problems.append(f"meniscus = {t!r}: must be a table (kind, stiffness, [meniscus.medial], [meniscus.lateral])")

@@ -18,6 +18,17 @@ u = 0 (a face below the plane there would otherwise enter with a jump of force).
 part pushes the tibia away, the radial part pushes the femur back towards the centre, which is what makes
 compression resist antero-posterior translation and axial rotation (the condyle climbs the wedge).
 
+Kind "mobile" (Packed.men_on = 2): each meniscus also slides along its plane, by m = (m_x, m_z) (tibia frame x, z; the y
+component keeps it on the plane), held by its horn attachments with the radial energy V_h(|m|) of a toe-then-linear law
+(force k_h s^2 / (2 e) for s = |m| <= e, k_h (s - e / 2) beyond, plus HORN_FLOOR k_h s from zero; k_h: horn stiffness N/m,
+e: horn slack m). At every pose m is the minimum of V(q, m) + V_h(m) (:func:`mobile_solve`, Newton on the 2 unknowns);
+the rims' force is theirs at that m (envelope theorem: Q = -dW/dq with W(q) = min_m), and its derivative adds the
+meniscus's response dm/dq = H^-1 P^T sum K dt/dq (H = P^T (sum K) P + V_h'' the reduced Hessian, P the plane's in-plane
+basis): unloaded, the condyle carries the meniscus with it over the slack (the drawer is not stopped by a fixed wedge);
+pressed into it, the meniscus is dragged against the horns. Horn attachments measured in tension: linear stiffness
+190-420 N/mm (Pina Pina et al., "Analysis of the efforts on the horns of the menisci of the human knee", HFSP J).
+The last solution is kept in Packed.men_geom (MEN_MX, MEN_MZ) as the next solve's start.
+
 Written for real and complex arguments (the complex step): every branch is chosen on real parts and every
 operation is analytic (cmath.sqrt). Faces are culled per block (Packed.men_block: femur-frame bounding spheres
 of spatially sorted runs of Packed.men_order) at the real parts of the pose before any face is evaluated.
