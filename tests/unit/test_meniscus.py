@@ -321,3 +321,18 @@ def test_mobile_meniscus_loader_needs_its_horns(tmp_path):
     with pytest.raises(ModelValidationError) as info:
         load_model(path)
     assert "meniscus.medial.horn_stiffness = -1.0" in str(info.value)
+
+
+def test_clearance_rims_engage_under_load_not_at_the_unloaded_seat():
+    # models/meniscus_clearance_knee.toml: rims clear of the unloaded condyle (inner radius 9 mm), met under the gait's loads
+    model = load_model(ROOT / "models" / "meniscus_clearance_knee.toml")
+    assert model.meniscus == "rim"
+
+    def share(res):
+        con = res.solution.con
+        return con[:, assembly.CON_MENISCUS].sum() / con[:, assembly.CON_FORCE].sum()
+
+    free = solve_equilibrium(model, np.radians(15.0))
+    loaded = solve_equilibrium(model, np.radians(15.0), load=TibiaLoad(force=(0.0, 1000.0, 0.0), moment=(0.0, 8.0, 0.0)), warm_start=free)
+    assert share(free) < 0.2
+    assert share(loaded) > 2.0 * share(free)
