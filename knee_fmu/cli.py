@@ -257,6 +257,10 @@ def cmd_export_osim(args):
     model = load_model(args.model, femur_surface=args.femur_surface)
     path = export_osim(model, args.out)
     print(f"wrote {path} (meshes femur_medial.obj, femur_lateral.obj beside it)")
+    if model.meniscus != "none":
+        print(f"note: {Path(model.source).name} has meniscal rims (meniscus.kind = {model.meniscus!r}); OpenSim has no such "
+              "element and the .osim leaves them out, so its contact forces under load differ from this model's; "
+              "models/planes_knee.toml is the same knee without rims", file=sys.stderr)
     return 0
 
 

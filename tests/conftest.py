@@ -27,11 +27,17 @@ SHARED = Path(os.environ.get("KNEE_FMU_SHARED", ROOT.parent / "shared"))
 REFERENCE_STL = SHARED / "reference" / "lenhart2015-R-femur-cartilage.stl"
 
 
+#: the knee on the fitted tibial planes without menisci (the default's lineage, the default before the meniscal rims):
+#: the force-law, loader, symmetry and solver tests run on it, since their analytic cases are plane contact; the
+#: default model (meniscal rims, models/default_knee.toml) is tested by the meniscus, model-file, battery and FMU tests
+PLANES_MODEL = ROOT / "models" / "planes_knee.toml"
+
+
 @pytest.fixture(scope="session")
 def model():
     from knee_fmu import load_model
 
-    return load_model()
+    return load_model(PLANES_MODEL)
 
 
 @pytest.fixture(scope="session")

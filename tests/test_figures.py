@@ -108,14 +108,14 @@ def test_model_comparison_figure(model, small_battery):
 
     from knee_fmu.report import comparison_figure
 
-    other = replace(model, source=str(model.source).replace("default_knee", "renamed_knee"))
+    other = replace(model, source=str(model.source).replace("planes_knee", "renamed_knee"))
     fig = comparison_figure([(model, small_battery), (other, small_battery)])
     axes = _panels(fig)
     ir_lines = [ln for ln in axes[0].get_lines() if ln.get_label().endswith(".toml")]
     assert [ln.get_linestyle() for ln in ir_lines] == ["-", "--"]          # one line style per model
     labels = check_figure(fig, 4)
-    assert {"default_knee.toml", "renamed_knee.toml"} <= set(labels["passive internal rotation"])
-    assert {"default_knee.toml medial", "renamed_knee.toml lateral"} <= set(labels["compartment contact force"])
+    assert {"planes_knee.toml", "renamed_knee.toml"} <= set(labels["passive internal rotation"])
+    assert {"planes_knee.toml medial", "renamed_knee.toml lateral"} <= set(labels["compartment contact force"])
     assert any("cadaver" in lab for lab in labels["mean contact pressure"])
 
 

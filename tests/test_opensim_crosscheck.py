@@ -9,6 +9,8 @@ is to round-off (measured: ligaments 1e-11 relative, contact 1e-12 relative).
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -33,7 +35,8 @@ QUADRICEPS = 200.0    # N
 
 @pytest.fixture(scope="module")
 def model():
-    return load_model()
+    # the planes knee: the export has no meniscal rims (knee-fmu export-osim says so for a model that has them)
+    return load_model(Path(__file__).resolve().parents[1] / "models" / "planes_knee.toml")
 
 
 @pytest.fixture(scope="module")

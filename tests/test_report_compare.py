@@ -47,10 +47,10 @@ def test_measures_agree_with_the_battery(model, small):
 def test_comparison_table_one_column_per_model(model, small):
     from knee_fmu.report import comparison_table, model_measures, summary_lines
 
-    other = replace(model, source=str(model.source).replace("default_knee", "renamed_knee"))
+    other = replace(model, source=str(model.source).replace("planes_knee", "renamed_knee"))
     ms = [model_measures(model, small, 0.5, 0.004), model_measures(other, small, None, None)]
     table = comparison_table(ms).splitlines()
-    assert table[0] == "| measure | `default_knee.toml` | `renamed_knee.toml` |"
+    assert table[0] == "| measure | `planes_knee.toml` | `renamed_knee.toml` |"
     cells = {ln.split(" | ")[0].lstrip("| "): ln.split(" | ")[1:] for ln in table[2:]}
     assert all(len(v) == 2 for v in cells.values())
     rows = cells["battery rows inside"]
@@ -60,7 +60,7 @@ def test_comparison_table_one_column_per_model(model, small):
     assert cells["stiffness simulation, median (ms)"] == ["4.00", "n/a |"]
     assert any(k.startswith("medial at 60 deg") for k in cells) and any("largest strain, internal_5Nm" in k for k in cells)
     lines = summary_lines(ms)
-    assert len(lines) == 2 and lines[0].startswith(f"default_knee.toml: {ms[0]['rows_inside']} of {ms[0]['rows_total']} rows inside")
+    assert len(lines) == 2 and lines[0].startswith(f"planes_knee.toml: {ms[0]['rows_inside']} of {ms[0]['rows_total']} rows inside")
     assert f"{ms[0]['ir_change_deg']:+.1f} deg" in lines[0]
 
 
@@ -69,12 +69,12 @@ def test_write_validation_with_a_comparison(model, small, tmp_path):
 
     from knee_fmu.report import write_validation
 
-    other = replace(model, source=str(model.source).replace("default_knee", "renamed_knee"))
+    other = replace(model, source=str(model.source).replace("planes_knee", "renamed_knee"))
     path = write_validation(model, small, tmp_path, wall_s=0.1, compare=[(other, small, 0.1, 0.002)], stiffness_s=0.003)
     doc = json.loads(path.read_text())
-    assert doc["measures"]["name"] == "default_knee.toml" and [c["name"] for c in doc["compare"]] == ["renamed_knee.toml"]
+    assert doc["measures"]["name"] == "planes_knee.toml" and [c["name"] for c in doc["compare"]] == ["renamed_knee.toml"]
     assert np.isclose(doc["compare"][0]["ir_change_deg"], doc["measures"]["ir_change_deg"])
     md = (tmp_path / "report.md").read_text()
-    assert "## Side by side: default_knee.toml, renamed_knee.toml" in md
+    assert "## Side by side: planes_knee.toml, renamed_knee.toml" in md
     assert "### Physiological constraints, `renamed_knee.toml`" in md and "![model_comparison](model_comparison.png)" in md
     assert (tmp_path / "model_comparison.png").stat().st_size > 10_000

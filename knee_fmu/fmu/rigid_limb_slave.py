@@ -53,13 +53,13 @@ PARAMETERS = (
     ("start_phase", "1", 0.0, "phase of the cycle at t = 0 (0 = right heel strike), in [0, 1)"),
     ("data_cycle_start", "s", -1.0, "user files: right heel strike in the files' time; < 0 = detected from the GRF"),
     ("data_cycle_end", "s", -1.0, "user files: next right heel strike; < 0 = detected (GRF, else kinematics period)"),
-    ("vastii_tone", "N", 79.6, "with muscles: the vastii never pull less (the knee model's calibrated quadriceps.tone)"),
+    ("vastii_tone", "N", 90.0, "with muscles: the vastii never pull less (the knee model's calibrated quadriceps.tone)"),
     ("frontal_support_margin", "1", 0.03, "with frontal_support: the force, body weights, the support keeps on the "
      "compartment the frontal moment unloads (in its estimate: compression along the tibia +- moment / half-spacing)"),
     ("frontal_support_half_spacing", "m", 0.019, "with frontal_support: half the medial-lateral distance of the "
      "compartments' centres of pressure (default knee model: 19 mm)"),
-    ("frontal_support_tendon_offset", "m", 0.0066, "with frontal_support: lateral offset of the vastii's pull on the "
-     "tibia (patellar tendon) in the frontal balance (default knee model: 6.6 mm)"),
+    ("frontal_support_tendon_offset", "m", 0.0047, "with frontal_support: lateral offset of the vastii's pull on the "
+     "tibia (patellar tendon) in the frontal balance (default knee model: 4.7 mm)"),
 )
 BOOLEAN_PARAMETERS = (
     ("muscles", True, "vastii at least at vastii_tone and hamstrings balancing the knee moment (their pull "

@@ -221,13 +221,15 @@ _GAS_MEDIAL_SHARE = 0.685
 _SUPPORT_MEDIAL_ORIGIN = (-0.0699, -0.1122, 0.0264)      # pelvis frame
 _SUPPORT_MEDIAL_INSERTION = (-0.0184, -0.0487, -0.0338)  # tibia frame
 #: half the medial-lateral distance between the compartments' centres of pressure of the default knee
-#: (models/default_knee.toml, `knee-fmu solve --force 0 760 0`: 19.4, 19.0, 19.0, 19.0 mm at 0, 20, 45, 60 deg)
+#: (models/default_knee.toml, `knee-fmu solve --force 0 760 0`: 19.3, 19.2, 19.1, 19.0, 19.1 mm at 0, 20, 30, 45, 60 deg;
+#: planes_knee.toml, the default before the meniscal rims: 19.4, 19.0, 19.0, 19.0 mm at 0, 20, 45, 60 deg)
 SUPPORT_HALF_SPACING = 0.019
 #: lateral offset (m) of the vastii's pull on the tibia in the frontal balance: the default knee's patellar tendon
 #: inserts 7-19 mm lateral of the knee centre (PTm, PTc, PTl); under compression alone its medial-minus-lateral
-#: contact force changes by -0.35 N per N of vastii force at 30-60 deg flexion (-0.14 to -0.16 at 0-15 deg), i.e. a
-#: valgus moment of 0.35 w = 6.6 mm per N (`knee_fmu.equilibrium.solve_equilibrium`, Fy 200-400 N, Q 80-300 N)
-SUPPORT_TENDON_OFFSET = 0.0066
+#: contact force changes by -0.29 N per N of vastii force at 30 deg flexion and -0.20 at 60 deg (-0.27 to -0.31 at
+#: 0-15 deg), i.e. a valgus moment of 0.25 w = 4.7 mm per N, the mean of 30 and 60 deg (`knee_fmu.equilibrium.
+#: solve_equilibrium`, Fy 300 N, Q 80-300 N; planes_knee.toml: -0.35 N per N at 30-60 deg, 6.6 mm)
+SUPPORT_TENDON_OFFSET = 0.0047
 #: the smallest force on either compartment the frontal support keeps in its estimate, body weights
 SUPPORT_MARGIN = 0.03
 
@@ -271,7 +273,7 @@ class Muscles:
     LimbEvaluator.values) and its pull applied along the line of the actual pose, added to tibia.load.
     The estimate leaves out ligament tension (more compression: conservative) and the knee's axial coupling.
     """
-    vastii_tone: float = 79.6
+    vastii_tone: float = 90.0
     medial_origin: tuple = _HAM_MEDIAL_ORIGIN
     medial_insertion: tuple = _HAM_MEDIAL_INSERTION
     lateral_origin: tuple = _HAM_LATERAL_ORIGIN

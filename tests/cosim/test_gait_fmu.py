@@ -101,7 +101,7 @@ def test_gait_fmu_runs_in_a_fresh_process_with_its_compiled_kernel(gait_fmu):
     code = ("import sys; from fmpy import simulate_fmu; "
             f"r = simulate_fmu({str(gait_fmu)!r}, stop_time=0.01, step_size=1e-3); "
             "assert len(r) == 11 and abs(r['gait.phase'][-1] - 0.01 / 1.0485) < 1e-9, r['gait.phase'][-1]; "
-            "assert r['quadriceps.force'].min() >= 79.6 - 1e-9, r['quadriceps.force'].min(); "
+            "assert r['quadriceps.force'].min() >= 90.0 - 1e-9, r['quadriceps.force'].min(); "
             "assert any(m.startswith('knee_fmu_rigidlimbgait') and m.endswith('.gait.kernel') for m in sys.modules)")
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr[-2000:]

@@ -68,9 +68,9 @@ def test_toml_alias_and_ssd_give_the_same_system():
     assert a == b
     assert len(b.connections) == 27
     assert [f.name for f in b.fmus] == ["Gait", "Knee"]
-    assert b.fmus[0].parameters == {"body_mass": 77.5, "height": 1.76, "muscles": True, "vastii_tone": 79.6,
+    assert b.fmus[0].parameters == {"body_mass": 77.5, "height": 1.76, "muscles": True, "vastii_tone": 90.0,
                                     "frontal_support": True, "frontal_support_margin": 0.03,
-                                    "frontal_support_tendon_offset": 0.0066, "frontal_support_half_spacing": 0.019}
+                                    "frontal_support_tendon_offset": 0.0047, "frontal_support_half_spacing": 0.019}
     assert b.fmus[1].path == (ROOT / "dist" / "KneeModel.fmu").resolve()   # relative to the .ssd
     assert (b.step, b.stop_time, b.ordering, b.max_iterations) == (1e-3, 1.0485, "gauss-seidel", 8)
     assert "Knee.contact.*" in b.record
@@ -213,7 +213,7 @@ def test_build_writes_a_schema_valid_ssp_with_the_fmus_inside(fmu_build):
 
     values = {c: {p.name: value(p) for p in read_ssv(str(path), resource=f"resources/{c}.ssv", validate=True).parameters}
               for c in names}
-    assert values == {"Gait": {"body_mass": 77.5, "height": 1.76, "muscles": True, "vastii_tone": 79.6}, "Knee": {"body_mass": 77.5}}
+    assert values == {"Gait": {"body_mass": 77.5, "height": 1.76, "muscles": True, "vastii_tone": 90.0}, "Knee": {"body_mass": 77.5}}
     assert [b.source for e in doc.system.elements for b in e.parameterBindings] == ["resources/Gait.ssv", "resources/Knee.ssv"]
     desc = cosim.load_system(path)
     cosim.validate_system(desc)                         # names, causalities, types against the packed FMUs

@@ -43,7 +43,7 @@ def test_step_writes_the_evaluator_outputs_and_state_restores_them(slave):
     assert slave.do_step(0.0, 1e-3)
     cyc = cycle_toml.load_cycle()
     seg = anthropometry.leg_segments(77.5, 1.76, cyc.geometry, cyc.reference_height)
-    ev = limb.LimbEvaluator(cyc, seg, muscles=limb.Muscles(vastii_tone=79.6))
+    ev = limb.LimbEvaluator(cyc, seg, muscles=limb.Muscles(vastii_tone=90.0))
     expected, in_stance = ev.values(1e-3, values[2:7], 0.045)
     assert slave.get_real(outs) == expected                       # the same compiled call, bit for bit
     assert slave.get_boolean([vr["gait.in_stance"]]) == [in_stance]

@@ -9,7 +9,7 @@ import sys
 import numpy as np
 import pytest
 
-from knee_fmu import EquilibriumError, Status, TibiaLoad, check_jacobian, solve_equilibrium
+from knee_fmu import EquilibriumError, Status, TibiaLoad, check_jacobian, load_model, solve_equilibrium
 from knee_fmu.equilibrium import MESSAGES, element_results, potential_energies, residual, residual_and_jacobian
 from knee_fmu.mechanics.assembly import CON_FORCE, LIG_TENSION, MISC_MOMENT
 
@@ -128,8 +128,10 @@ def test_records_are_consistent_with_the_residual(model):
     assert res.contact["medial"].force + res.contact["lateral"].force == pytest.approx(con[:, CON_FORCE].sum(), rel=1e-12)
 
 
-def test_pure_python_run_equals_the_compiled_one(model, tmp_path):
-    """NUMBA_DISABLE_JIT=1 runs the same source as plain Python: same residual and Jacobian."""
+def test_pure_python_run_equals_the_compiled_one(tmp_path):
+    """NUMBA_DISABLE_JIT=1 runs the same source as plain Python: same residual and Jacobian (the default model,
+    meniscal rims included)."""
+    model = load_model()
     q = [0.5, 0.02, 0.15, 0.0014, 0.0009, -0.0008, -0.398]
     script = tmp_path / "run.py"
     script.write_text(

@@ -13,7 +13,7 @@ from knee_fmu.mechanics import meniscus as mn
 from knee_fmu.model import ModelValidationError, load_model, pack
 
 ROOT = Path(__file__).resolve().parents[2]
-BASE = ROOT / "models" / "default_knee.toml"
+BASE = ROOT / "models" / "planes_knee.toml"
 
 RIM = """
 [meniscus]
@@ -324,8 +324,8 @@ def test_mobile_meniscus_loader_needs_its_horns(tmp_path):
 
 
 def test_clearance_rims_engage_under_load_not_at_the_unloaded_seat():
-    # models/meniscus_clearance_knee.toml: rims clear of the unloaded condyle (inner radius 9 mm), met under the gait's loads
-    model = load_model(ROOT / "models" / "meniscus_clearance_knee.toml")
+    # models/default_knee.toml: rims clear of the unloaded condyle (inner radius 9 mm), met under the gait's loads
+    model = load_model(ROOT / "models" / "default_knee.toml")
     assert model.meniscus == "rim"
 
     def share(res):

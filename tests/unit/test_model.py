@@ -1,6 +1,7 @@
 """Model file loading and validation."""
 
 import re
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -83,7 +84,7 @@ def test_reference_stl_replaces_the_surface():
 
 def test_bundles_are_stored_in_name_order_whatever_the_file_order(model, tmp_path):
     """The per-bundle arrays follow LIGAMENT_NAMES, not the order of the [[ligament]] tables in the file."""
-    text = default_model_path().read_text()
+    text = Path(model.source).read_text()
     head, *blocks = text.split("[[ligament]]\n")
     assert blocks[0].startswith('name = "aACL"')
     # aACL's table goes second to last (the last bundle's table is followed by the other tables)
