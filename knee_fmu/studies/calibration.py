@@ -31,6 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..constants import PATELLAR_TENDON
 from .execution import ExecutionPlan, Runner, SampleStore, StudyError, plan_execution
 
 STRAIN_WINDOW = (-0.10, 0.10)
@@ -477,7 +478,8 @@ def run_calibration(model=None, out="calibration_out", model_out=None, bundles=N
     Args:
         model: start model (default: ``load_model()``); its file is the text the calibrated file copies.
         bundles: bundles whose slack length is fitted; default: those the model file defines by
-            ``reference_strain`` (the femur-tibia bundles).
+            ``reference_strain``, or, in a file that gives every slack length (a calibrated one, as the default
+            model), every bundle but the patellar tendon's (the femur-tibia bundles).
         fit_stiffness: also fit the stiffness of the same bundles.
         max_nfev: budget of objective evaluations for least_squares (each accepted step also costs
             one battery per variable for the Jacobian).
@@ -515,7 +517,9 @@ def run_calibration(model=None, out="calibration_out", model_out=None, bundles=N
         if isinstance(value, bool) or int(value) != value or value < 1:
             raise StudyError(f"{label} = {value!r}: must be an integer >= 1")
     model = load_model() if model is None else model
-    bundles = list(model.reference_strain) if bundles is None else list(bundles)
+    if bundles is None:
+        bundles = list(model.reference_strain) or [b for b in model.ligament_names if b not in PATELLAR_TENDON]
+    bundles = list(bundles)
     var = Variables(model, bundles, bundles if fit_stiffness else (), bounds=bounds, fit_tone=fit_tone)
     plan = plan or plan_execution()
     model_out = Path(model_out) if model_out is not None else Path(out) / "calibrated_knee.toml"   # never a tracked file unasked

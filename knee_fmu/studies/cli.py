@@ -174,7 +174,8 @@ def add_study_commands(subparsers):
     ca.add_argument("--model-out", default=None, metavar="FILE",
                     help="calibrated model file (default OUT/calibrated_knee.toml); name models/calibrated_knee.toml "
                          "explicitly to replace the tracked one")
-    ca.add_argument("--bundles", default=None, help="comma-separated bundles to fit (default: those with reference_strain in the model file)")
+    ca.add_argument("--bundles", default=None, help="comma-separated bundles to fit (default: those with reference_strain in the "
+                    "model file, else all but the patellar tendon)")
     ca.add_argument("--fit-stiffness", action="store_true", help="also fit the stiffness of the same bundles")
     ca.add_argument("--bounds", choices=("table1", "strain", "neighbourhood"), default="table1",
                     help="table1: +/-10%% reference strain intersected with Table 1 slack ranges where compatible; strain: +/-10%% only; "

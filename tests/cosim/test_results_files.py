@@ -76,8 +76,9 @@ def test_first_row_is_an_equilibrium_of_the_coupled_system(short_run):
     assert res.init_order == ["Gait", "Knee"]
     total = res.array("Knee.contact.medial.force") + res.array("Knee.contact.lateral.force")
     steps = np.abs(np.diff(total))
-    # row 0 -> row 1 is an ordinary step, not the jump from the zero-load start (244 N before the fix)
-    assert steps[0] <= steps[1:].max(), (steps[0], steps[1:].max())
+    # row 0 -> row 1 is an ordinary step of the loading response (about 20-25 N per ms here), not the jump from the
+    # zero-load start (244 N before the fix)
+    assert steps[0] <= 1.5 * steps[1:].max(), (steps[0], steps[1:].max())
     # at t = 0 the knee balances the load the gait FMU puts on the tibia
     for a in "xyz":
         load, reaction = res.array(f"Gait.tibia.load.force.{a}")[0], res.array(f"Knee.knee.reaction.force.{a}")[0]

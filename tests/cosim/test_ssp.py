@@ -213,7 +213,10 @@ def test_build_writes_a_schema_valid_ssp_with_the_fmus_inside(fmu_build):
 
     values = {c: {p.name: value(p) for p in read_ssv(str(path), resource=f"resources/{c}.ssv", validate=True).parameters}
               for c in names}
-    assert values == {"Gait": {"body_mass": 77.5, "height": 1.76, "muscles": True, "vastii_tone": 90.0}, "Knee": {"body_mass": 77.5}}
+    assert values == {"Gait": {"body_mass": 77.5, "height": 1.76, "muscles": True, "vastii_tone": 90.0, "frontal_support": True,
+                               "frontal_support_margin": 0.03, "frontal_support_tendon_offset": 0.0047,
+                               "frontal_support_half_spacing": 0.019},
+                      "Knee": {"body_mass": 77.5}}
     assert [b.source for e in doc.system.elements for b in e.parameterBindings] == ["resources/Gait.ssv", "resources/Knee.ssv"]
     desc = cosim.load_system(path)
     cosim.validate_system(desc)                         # names, causalities, types against the packed FMUs
