@@ -101,7 +101,7 @@ def _progress(total, desc):
 # commands
 
 #: models reported beside the bundled default by ``knee-fmu validate`` (unless --no-compare)
-DEFAULT_COMPARE = ("seed_planes_knee.toml", "surface_knee.toml")
+DEFAULT_COMPARE = ("planes_knee.toml", "seed_planes_knee.toml", "surface_knee.toml")
 
 
 def _compare_paths(args, model):

@@ -68,13 +68,13 @@ def test_validate_writes_the_58_row_report(tmp_path):
     assert doc["rows_inside"] == inside
     assert f"{inside} of 58 rows inside" in r.stdout
     assert (out / "report.md").is_file() and (out / "laxity.csv").is_file()
-    # the bundled default is reported beside the seed's plateau slopes and the conforming surface
-    assert [c["name"] for c in doc["compare"]] == ["seed_planes_knee.toml", "surface_knee.toml"]
+    # the bundled default is reported beside the same knee without rims, the seed's plateau slopes and the conforming surface
+    assert [c["name"] for c in doc["compare"]] == ["planes_knee.toml", "seed_planes_knee.toml", "surface_knee.toml"]
     for m in (doc["measures"], *doc["compare"]):
         assert r.stdout.count(f"{m['name']}: {m['rows_inside']} of 58 rows inside;") == 1
     assert "validate wall time" in r.stdout and (out / "model_comparison.png").is_file()
     md = (out / "report.md").read_text()
-    assert "## Side by side: default_knee.toml, seed_planes_knee.toml, surface_knee.toml" in md
+    assert "## Side by side: default_knee.toml, planes_knee.toml, seed_planes_knee.toml, surface_knee.toml" in md
     assert "### Physiological constraints, `seed_planes_knee.toml`" in md
 
 

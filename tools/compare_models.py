@@ -21,7 +21,7 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-DEFAULT_MODELS = tuple(ROOT / "models" / n for n in ("default_knee.toml", "seed_planes_knee.toml", "surface_knee.toml"))
+DEFAULT_MODELS = tuple(ROOT / "models" / n for n in ("default_knee.toml", "planes_knee.toml", "seed_planes_knee.toml", "surface_knee.toml"))
 
 
 def measures(path, repeat=9):
