@@ -181,6 +181,9 @@ def cmd_bench(args):
     check_in_file(args.model, "--model", "model TOML")
     fmu_path = _bench_fmu_path(args)
     model = load_model(args.model)
+    if args.model is not None and fmu_path is not None:
+        print(f"knee-fmu: note: the fmu_* rows step the FMU's bundled default model, not {args.model}; "
+              "tools/fmu_step_ratio.py --model FILE times the FMU step with a model file", file=sys.stderr)
     result = run_benchmarks(model, repeat=args.repeat, include_fmu=not args.no_fmu, fmu_path=fmu_path)
     if args.json:
         print(json.dumps(result))

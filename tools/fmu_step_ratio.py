@@ -1,12 +1,12 @@
 """FMU step of KneeModel.fmu with one model file against another: medians of alternated runs, and their ratio.
 
-    python tools/fmu_step_ratio.py                                   # build dist, planes vs models/surface_knee.toml
+    python tools/fmu_step_ratio.py                                   # build dist, models/planes_knee.toml vs models/surface_knee.toml
     python tools/fmu_step_ratio.py --fmu dist/KneeModel.fmu --runs 8 --model models/surface_knee.toml
 
 Each run is a fresh process (one FMU instance, as a host has it; no other model's arrays in its caches) that steps
 the FMU over knee_fmu.fmu.bench_fmu's sweep (setReal of flexion and quadriceps force, doStep of 1 ms, getReal of every
 Real output: what bench_fmu's ``fmu_do_step`` times) ``--passes`` times and prints the median seconds per step. The
-runs alternate between the reference (``--reference``, default: the FMU's default model) and ``--model``, so load
+runs alternate between the reference (``--reference``, default: models/planes_knee.toml) and ``--model``, so load
 from other processes on the machine falls on both alike; printed: every run's median, the median of each side's
 runs, their ratio and, as the noise, the ratio of every adjacent pair of runs (lowest, median, highest).
 """
@@ -76,7 +76,8 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--fmu", help="KneeModel.fmu (default: build one into a temporary folder)")
     ap.add_argument("--model", default="models/surface_knee.toml", help="model file measured (default: %(default)s)")
-    ap.add_argument("--reference", default="", help="reference model file (default: the FMU's default model)")
+    ap.add_argument("--reference", default="models/planes_knee.toml",
+                    help="reference model file (default: %(default)s, the planes issue 9 compares the surface with; '' = the FMU's default model)")
     ap.add_argument("--runs", type=int, default=6, help="runs per side, alternated (default: %(default)s)")
     ap.add_argument("--steps", type=int, default=300, help="steps of the sweep (default: %(default)s)")
     ap.add_argument("--passes", type=int, default=3, help="timed passes over the sweep per run (default: %(default)s)")
