@@ -139,6 +139,23 @@ def _gastrocnemius_head(x, o, px, py, pz, f00, f01, f02, f10, f11, f12, f20, f21
 
 
 @njit
+def _hamstrings_pair(pv, r1, Ox, Oy, Oz, t00, t01, t02, t10, t11, t12, t20, t21, t22, f02, f12, f22, share):
+    """Both hamstrings heads at one instant: the femur z axis in the tibia frame (zx, zy, zz), each head's unit pull
+    and moment per N (medial mu, mm; lateral lu, lm; tibia frame, at the tibia origin) and the pair's flexing moment
+    per N of hamstrings force, the pull split share : 1 - share (m)."""
+    zx = t00 * f02 + t10 * f12 + t20 * f22
+    zy = t01 * f02 + t11 * f12 + t21 * f22
+    zz = t02 * f02 + t12 * f12 + t22 * f22
+    P = (r1[0], r1[1], r1[2], r1[3], r1[4], r1[5], r1[6], r1[7], r1[8])
+    mux, muy, muz, mmx, mmy, mmz = _hamstrings_head(pv, 32, P, r1[9], r1[10], r1[11], Ox, Oy, Oz,
+                                                    t00, t01, t02, t10, t11, t12, t20, t21, t22)
+    lux, luy, luz, lmx, lmy, lmz = _hamstrings_head(pv, 38, P, r1[9], r1[10], r1[11], Ox, Oy, Oz,
+                                                    t00, t01, t02, t10, t11, t12, t20, t21, t22)
+    flex = -(share * (mmx * zx + mmy * zy + mmz * zz) + (1.0 - share) * (lmx * zx + lmy * zy + lmz * zz))
+    return (zx, zy, zz, P, mux, muy, muz, mmx, mmy, mmz, lux, luy, luz, lmx, lmy, lmz, flex)
+
+
+@njit
 def _support_state(sm, sl, c):
     """Sagittal balance and the compartment estimate with medial / lateral support forces sm, sl (N).
 
@@ -401,19 +418,12 @@ def limb_values(t, add, irot, ant, sup, lat, arm, pv, M, S, work, out):
         # the compression C = Fy + Q keeps the margin on the compartment the frontal moment unloads, with the
         # sagittal balance (vastii, swing hamstrings) redone for their flexor moment
         tone, share = pv[30], pv[31]
-        zx = t00 * f02 + t10 * f12 + t20 * f22
-        zy = t01 * f02 + t11 * f12 + t21 * f22
-        zz = t02 * f02 + t12 * f12 + t22 * f22
-        P = (r1[0], r1[1], r1[2], r1[3], r1[4], r1[5], r1[6], r1[7], r1[8])
-        mux, muy, muz, mmx, mmy, mmz = _hamstrings_head(pv, 32, P, r1[9], r1[10], r1[11], Ox, Oy, Oz,
-                                                        t00, t01, t02, t10, t11, t12, t20, t21, t22)
-        lux, luy, luz, lmx, lmy, lmz = _hamstrings_head(pv, 38, P, r1[9], r1[10], r1[11], Ox, Oy, Oz,
-                                                        t00, t01, t02, t10, t11, t12, t20, t21, t22)
+        (zx, zy, zz, P, mux, muy, muz, mmx, mmy, mmz, lux, luy, luz, lmx, lmy, lmz,
+         flex) = _hamstrings_pair(pv, r1, Ox, Oy, Oz, t00, t01, t02, t10, t11, t12, t20, t21, t22, f02, f12, f22, share)
         aux, auy, auz, amx, amy, amz = _hamstrings_head(pv, _SUP_MED, P, r1[9], r1[10], r1[11], Ox, Oy, Oz,
                                                         t00, t01, t02, t10, t11, t12, t20, t21, t22)
         bux, buy, buz, bmx, bmy, bmz = _hamstrings_head(pv, _SUP_LAT, P, r1[9], r1[10], r1[11], Ox, Oy, Oz,
                                                         t00, t01, t02, t10, t11, t12, t20, t21, t22)
-        flex = -(share * (mmx * zx + mmy * zy + mmz * zz) + (1.0 - share) * (lmx * zx + lmy * zy + lmz * zz))
         c = (Eg, tone * arm, arm, tone, 1.0 if gyr > 0.0 else 0.0, flex,
              share * muy + (1.0 - share) * luy, share * mmx + (1.0 - share) * lmx,
              -(amx * zx + amy * zy + amz * zz), -(bmx * zx + bmy * zy + bmz * zz),
@@ -442,17 +452,8 @@ def limb_values(t, add, irot, ant, sup, lat, arm, pv, M, S, work, out):
             Q, unbalanced = tone, tone * arm - Eg
         else:
             Q = tone
-            # the femur z axis in the tibia frame
-            zx = t00 * f02 + t10 * f12 + t20 * f22
-            zy = t01 * f02 + t11 * f12 + t21 * f22
-            zz = t02 * f02 + t12 * f12 + t22 * f22
-            P = (r1[0], r1[1], r1[2], r1[3], r1[4], r1[5], r1[6], r1[7], r1[8])
-            mux, muy, muz, mmx, mmy, mmz = _hamstrings_head(pv, 32, P, r1[9], r1[10], r1[11], Ox, Oy, Oz,
-                                                            t00, t01, t02, t10, t11, t12, t20, t21, t22)
-            lux, luy, luz, lmx, lmy, lmz = _hamstrings_head(pv, 38, P, r1[9], r1[10], r1[11], Ox, Oy, Oz,
-                                                            t00, t01, t02, t10, t11, t12, t20, t21, t22)
-            # flexing moment per N of hamstrings force (the pull split share : 1 - share)
-            flex = -(share * (mmx * zx + mmy * zy + mmz * zz) + (1.0 - share) * (lmx * zx + lmy * zy + lmz * zz))
+            (_zx, _zy, _zz, _P, mux, muy, muz, mmx, mmy, mmz, lux, luy, luz, lmx, lmy, lmz,
+             flex) = _hamstrings_pair(pv, r1, Ox, Oy, Oz, t00, t01, t02, t10, t11, t12, t20, t21, t22, f02, f12, f22, share)
             if flex > MIN_FLEXOR_ARM:
                 H = (tone * arm - Eg) / flex
                 unbalanced = 0.0
