@@ -42,7 +42,8 @@ ROOT = HERE.parent
 sys.path.insert(0, str(ROOT))
 
 from knee_fmu import cosim  # noqa: E402
-from knee_fmu.state import KneeInputs, KneeState  # noqa: E402
+from knee_fmu.report import cosim as cosim_report  # noqa: E402
+from knee_fmu.solve.state import KneeInputs, KneeState  # noqa: E402
 
 CYCLE_S = 1.0485           # s, the normative cycle
 CONVERGENCE_LIMIT = 0.02   # relative
@@ -159,7 +160,7 @@ def run_checks(out_dir, fmu_dir=None, system=HERE / "gait_system.toml", samples=
         desc = _system(system, fmu_dir, step)
         result = cosim.run_system(desc, progress=progress)
         body_mass = float(_param(desc, "Gait", "body_mass", 77.5))
-        summaries[label] = cosim.write_gait_report(result, out / f"run_{label}", body_mass,
+        summaries[label] = cosim_report.write_gait_report(result, out / f"run_{label}", body_mass,
                                                    extra={"step_s": step, "ordering": desc.ordering,
                                                           "iterate": desc.iterate})
         runs[label] = (desc, result)
@@ -185,12 +186,12 @@ def run_checks(out_dir, fmu_dir=None, system=HERE / "gait_system.toml", samples=
         "consistency": consistency(r1, runs["1ms"][0], samples),
         "literature": {
             "peak_total_contact_bw": {"model": a["peak_total_contact_bw"], "literature": "2-3 BW",
-                                      "source": cosim.LITERATURE["peak_total_contact_bw"][1],
+                                      "source": cosim_report.LITERATURE["peak_total_contact_bw"][1],
                                       "medial_share_at_peak": _medial_share(r1)},
             "swing_extension_bw": {"model_medial": a.get("swing_extension_medial_bw", math.nan),
                                    "model_lateral": a.get("swing_extension_lateral_bw", math.nan),
                                    "samples": a.get("swing_extension_samples", 0),
-                                   "literature": 0.6, "source": cosim.LITERATURE["swing_extension_bw"][1]},
+                                   "literature": 0.6, "source": cosim_report.LITERATURE["swing_extension_bw"][1]},
             "swing_peak_flexion_bw": {"flexion_deg": a.get("swing_peak_flexion_deg", math.nan),
                                       "model_medial": a.get("swing_peak_flexion_medial_bw", math.nan),
                                       "model_lateral": a.get("swing_peak_flexion_lateral_bw", math.nan),

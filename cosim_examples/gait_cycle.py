@@ -58,11 +58,11 @@ ROOT = HERE.parent
 sys.path.insert(0, str(ROOT))
 
 from knee_fmu import cosim  # noqa: E402
-from knee_fmu.constants import GRAVITY  # noqa: E402
-from knee_fmu.cosim_report import measured_contact_coverage, read_measured_contact, write_cycles_summary, write_gait_report  # noqa: E402
-from knee_fmu.errors import KneeFmuError  # noqa: E402
+from knee_fmu.core.constants import GRAVITY  # noqa: E402
+from knee_fmu.core.errors import KneeFmuError  # noqa: E402
 from knee_fmu.gait.muscles import gait_parameters as muscle_parameters  # noqa: E402
-from knee_fmu.model import load_model  # noqa: E402
+from knee_fmu.model.loader import load_model  # noqa: E402
+from knee_fmu.report.cosim import measured_contact_coverage, read_measured_contact, write_cycles_summary, write_gait_report  # noqa: E402
 
 CYCLE_S = 1.0485  # s, duration of the normative cycle (models/normative_gait.toml)
 #: the walking trial the normative cycle was fitted to (tools/fit_normative_gait.py), read-only reference data
@@ -336,7 +336,7 @@ def run_one(args, desc, knee_model, trial, measured, folder: Path, body_mass: fl
 def model_description(knee_model, knee_file, knee_fmu) -> dict:
     """The knee model the run used: file, contact kind (tibial surface), meniscus kind (summary keys model_*)."""
     if knee_model is None:
-        from knee_fmu.model import default_model_path
+        from knee_fmu.model.loader import default_model_path
 
         given = (knee_fmu.parameters.get("model_file") if knee_fmu is not None else None) or None
         knee_file = Path(given).resolve() if given else default_model_path()
@@ -521,7 +521,7 @@ def write_trial_inputs(trial: dict, folder: Path):
     """The trial as the gait FMU reads it: IK under OpenSim-JAM names (radians, knee flexion positive) and the right
     foot's force set alone as ground_force_* / ground_torque_*; returns (ik path, grf path)."""
     from knee_fmu.gait.opensim import MOT_NAMES
-    from knee_fmu.opensim_files import write_table
+    from knee_fmu.interop.opensim_files import write_table
 
     ch, gr, pre = trial["channels"], trial["grf"], trial["force_prefix"]
     kin = {"time": trial["ik"]["time"], **{MOT_NAMES[c][0]: v for c, v in ch.items()}}

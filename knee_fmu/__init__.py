@@ -10,18 +10,18 @@ from __future__ import annotations
 
 import importlib
 
-from .constants import COORDINATES, LIGAMENT_NAMES, __version__
-from .errors import KneeFmuError
+from .core.constants import COORDINATES, LIGAMENT_NAMES, __version__
+from .core.errors import KneeFmuError
 
 DEFAULT_QUADRICEPS_TONE = None  # None = the model file's quadriceps.tone (20 N in the default model)
 
 #: public name -> module (relative to this package) that defines it
 _LAZY = {
     **dict.fromkeys(("EquilibriumError", "EquilibriumResult", "Status", "TibiaLoad", "check_jacobian",
-                     "extrapolated_start", "residual_and_jacobian", "solve_equilibrium"), ".equilibrium"),
-    **dict.fromkeys(("KneeModel", "ModelValidationError", "default_model_path", "load_model"), ".model"),
-    **dict.fromkeys(("KneeState", "KneeInputs", "PlausibilityLimits", "INPUT_LIMITS"), ".state"),
-    "fmu_outputs": ".outputs",
+                     "extrapolated_start", "residual_and_jacobian", "solve_equilibrium"), ".solve.equilibrium"),
+    **dict.fromkeys(("KneeModel", "ModelValidationError", "default_model_path", "load_model"), ".model.loader"),
+    **dict.fromkeys(("KneeState", "KneeInputs", "PlausibilityLimits", "INPUT_LIMITS"), ".solve.state"),
+    "fmu_outputs": ".solve.outputs",
 }
 
 

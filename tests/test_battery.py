@@ -6,8 +6,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from knee_fmu.protocols import run_battery
-from knee_fmu.report import write_validation
+from knee_fmu.report.validation import write_validation
+from knee_fmu.solve.protocols import run_battery
 
 
 @pytest.fixture(scope="module")
@@ -36,7 +36,7 @@ def test_passive_flexion_converges_over_the_whole_range(battery):
 
 @pytest.fixture(scope="module")
 def seed_planes_battery():
-    from knee_fmu.model import default_model_path, load_model
+    from knee_fmu.model.loader import default_model_path, load_model
 
     return run_battery(load_model(default_model_path().parent / "seed_planes_knee.toml"))
 

@@ -1,5 +1,5 @@
 """The ``knee-fmu`` entry point, run as a user runs it: a subprocess of the installed script
-(or ``python -m knee_fmu.cli`` when no script is installed)."""
+(or ``python -m knee_fmu.cli.main`` when no script is installed)."""
 
 from __future__ import annotations
 
@@ -20,7 +20,7 @@ def knee_fmu(*args, timeout=900):
     # the script installed next to this interpreter (its venv), else the one on PATH, else the module
     here = Path(sys.executable).parent / "knee-fmu"
     exe = str(here) if here.is_file() else shutil.which("knee-fmu")
-    cmd = [exe] if exe else [sys.executable, "-m", "knee_fmu.cli"]
+    cmd = [exe] if exe else [sys.executable, "-m", "knee_fmu.cli.main"]
     return subprocess.run(cmd + [str(a) for a in args], capture_output=True, text=True, timeout=timeout)
 
 
@@ -81,7 +81,7 @@ def test_validate_writes_the_58_row_report(tmp_path):
 @pytest.mark.slow
 @pytest.mark.integration
 def test_validate_compare_options(tmp_path):
-    from knee_fmu.model import default_model_path
+    from knee_fmu.model.loader import default_model_path
 
     seed = default_model_path().parent / "seed_planes_knee.toml"
     r = knee_fmu("validate", "--out", tmp_path / "a", "--no-compare")

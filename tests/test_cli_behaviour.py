@@ -13,8 +13,8 @@ from pathlib import Path
 import pytest
 
 from knee_fmu import __version__
-from knee_fmu import cli as cli_module
-from knee_fmu.cli import _clean, build_parser, check_out_dir, main, solve_report
+from knee_fmu.cli import main as cli_module
+from knee_fmu.cli.main import _clean, build_parser, check_out_dir, main, solve_report
 from knee_fmu.studies.montecarlo import small_sample_warnings
 from knee_fmu.studies.sobol import confidence_warnings
 
@@ -61,7 +61,7 @@ def test_bench_repeat_zero_is_a_usage_error():
 @pytest.mark.parametrize("argv", [["validate"], ["sensitivity", "mc", "--n", "4"], ["sensitivity", "sobol", "--base-n", "4"],
                                   ["calibrate"]], ids=" ".join)
 def test_unwritable_out_fails_before_any_work(argv, tmp_path, monkeypatch, capsys):
-    import knee_fmu.protocols
+    import knee_fmu.solve.protocols
     import knee_fmu.studies.calibration
     import knee_fmu.studies.montecarlo
     import knee_fmu.studies.sobol
@@ -69,7 +69,7 @@ def test_unwritable_out_fails_before_any_work(argv, tmp_path, monkeypatch, capsy
     def ran(*a, **k):
         raise Ran
 
-    for mod, name in ((knee_fmu.protocols, "run_battery"), (knee_fmu.studies.montecarlo, "run_monte_carlo"),
+    for mod, name in ((knee_fmu.solve.protocols, "run_battery"), (knee_fmu.studies.montecarlo, "run_monte_carlo"),
                       (knee_fmu.studies.sobol, "run_sobol"), (knee_fmu.studies.calibration, "run_calibration")):
         monkeypatch.setattr(mod, name, ran)
     blocker = tmp_path / "a_file"
@@ -180,7 +180,7 @@ def test_calibration_api_default_is_inside_out():
 
 
 def test_calibrate_prints_the_budget_of_its_method():
-    from knee_fmu.studies.cli import calibration_budget
+    from knee_fmu.cli.studies import calibration_budget
 
     evo = argparse.Namespace(method="evolution", maxiter=20, popsize=8, max_nfev=25)
     text = calibration_budget(evo, 8, 1300)
@@ -192,12 +192,12 @@ def test_calibrate_prints_the_budget_of_its_method():
 def test_bench_does_not_build_an_fmu_unasked(tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
     monkeypatch.setattr(cli_module, "ROOT", tmp_path)        # no dist/KneeModel.fmu anywhere
-    import knee_fmu.bench
+    import knee_fmu.studies.bench_model
 
     def ran(*a, **k):
         raise Ran
 
-    monkeypatch.setattr(knee_fmu.bench, "run_benchmarks", ran)
+    monkeypatch.setattr(knee_fmu.studies.bench_model, "run_benchmarks", ran)
     assert main(["bench", "--json"]) == 2
     err = capsys.readouterr().err
     assert "no FMU to benchmark" in err and "--fmu PATH" in err and "--build-fmu" in err and "--no-fmu" in err
@@ -235,12 +235,12 @@ def test_tiny_monte_carlo_prints_its_warning(model, tmp_path, capsys):
 
 
 def test_missing_compare_model_is_refused_before_any_work(tmp_path, monkeypatch, capsys):
-    import knee_fmu.protocols
+    import knee_fmu.solve.protocols
 
     def ran(*a, **k):
         raise Ran
 
-    monkeypatch.setattr(knee_fmu.protocols, "run_battery", ran)
+    monkeypatch.setattr(knee_fmu.solve.protocols, "run_battery", ran)
     missing = tmp_path / "no_such.toml"
     assert main(["validate", "--compare", str(missing), "--out", str(tmp_path / "v")]) == 2
     assert capsys.readouterr().err.strip() == f"knee-fmu: error: --compare {missing}: model TOML not found"
@@ -248,20 +248,20 @@ def test_missing_compare_model_is_refused_before_any_work(tmp_path, monkeypatch,
 
 
 def test_first_run_announces_kernel_compilation(monkeypatch, capsys, model):
-    import knee_fmu.jit
+    import knee_fmu.core.jit
 
-    monkeypatch.setattr(knee_fmu.jit, "kernels_cached", lambda: False)
+    monkeypatch.setattr(knee_fmu.core.jit, "kernels_cached", lambda: False)
     seconds = cli_module.kernel_stage([model])
     err = capsys.readouterr().err
     assert "compiling kernels once for this install, about a minute" in err and "kernels compiled in" in err
     assert seconds >= 0.0
-    monkeypatch.setattr(knee_fmu.jit, "kernels_cached", lambda: True)
+    monkeypatch.setattr(knee_fmu.core.jit, "kernels_cached", lambda: True)
     cli_module.kernel_stage([model])
     assert capsys.readouterr().err == ""
 
 
 def test_bench_shows_no_negative_differences():
-    from knee_fmu.bench import explain_negative
+    from knee_fmu.studies.bench_model import explain_negative
 
     out = explain_negative({"fmu_do_step": 2e-4, "fmu_do_step_overhead": -1.4e-5, "layer_python_slave": 3e-6})
     assert out["fmu_do_step_overhead"] == 0.0 and out["layer_python_slave"] == 3e-6

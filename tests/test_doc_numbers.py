@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 
 from knee_fmu import load_model, solve_equilibrium
-from knee_fmu.protocols import run_battery
-from knee_fmu.report import model_measures
+from knee_fmu.report.validation import model_measures
+from knee_fmu.solve.protocols import run_battery
 
 ROOT = Path(__file__).resolve().parents[1]
 README = (ROOT / "README.md").read_text()

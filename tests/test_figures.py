@@ -18,8 +18,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 from matplotlib.container import BarContainer  # noqa: E402
 
-from knee_fmu.constants import LIGAMENT_NAMES  # noqa: E402
-from knee_fmu.plotting import BUNDLE_GROUPS, bundle_style  # noqa: E402
+from knee_fmu.core.constants import LIGAMENT_NAMES  # noqa: E402
+from knee_fmu.report.plotting import BUNDLE_GROUPS, bundle_style  # noqa: E402
 
 UNIT = re.compile(r"\((deg|mm|mm2|N|N\.m|BW|%|MPa|-|s)\)")
 SMALL_ANGLES = (0, 90)
@@ -56,13 +56,13 @@ def check_figure(fig, n_panels, legends=True, categorical=False):
 
 @pytest.fixture(scope="module")
 def small_battery(model):
-    from knee_fmu.protocols import Battery, laxity_test, passive_flexion, report_rows
+    from knee_fmu.solve.protocols import Battery, laxity_test, passive_flexion, report_rows
 
     return _battery(model, passive_flexion, laxity_test, report_rows, Battery)
 
 
 def _battery(model, passive_flexion, laxity_test, report_rows, Battery):
-    from knee_fmu.protocols import LOAD_CASES
+    from knee_fmu.solve.protocols import LOAD_CASES
 
     passive = passive_flexion(model, step_deg=5.0)
     by_angle = {float(a): r for a, r in zip(passive.angles_deg, passive.results)}
@@ -79,7 +79,7 @@ def test_bundle_styles_are_distinct_and_grouped():
 
 
 def test_validation_figures(model, small_battery):
-    from knee_fmu.report import validation_figures
+    from knee_fmu.report.validation import validation_figures
 
     figs = validation_figures(model, small_battery)
     assert set(figs) == {"passive_flexion.png", "passive_contact_profile.png", "passive_strain.png", "laxity.png"}
@@ -111,7 +111,7 @@ def test_model_comparison_figure(model, small_battery):
     """Two models side by side: one line per model (and compartment), references once each."""
     from dataclasses import replace
 
-    from knee_fmu.report import comparison_figure
+    from knee_fmu.report.validation import comparison_figure
 
     other = replace(model, source=str(model.source).replace("planes_knee", "renamed_knee"))
     fig = comparison_figure([(model, small_battery), (other, small_battery)])
@@ -125,7 +125,7 @@ def test_model_comparison_figure(model, small_battery):
 
 
 def test_passive_reference_colour_matched(model, small_battery):
-    from knee_fmu.report import validation_figures
+    from knee_fmu.report.validation import validation_figures
 
     figs = validation_figures(model, small_battery)
     ax = _panels(figs["passive_flexion.png"])[0]
@@ -162,7 +162,7 @@ def _gait_result(n=400):
 
 
 def test_gait_figures():
-    from knee_fmu.cosim_report import gait_figures
+    from knee_fmu.report.cosim import gait_figures
 
     figs = gait_figures(_gait_result(), 77.5)
     assert set(figs) == {"contact_bw.png", "ligament_forces.png", "secondary_kinematics.png", "quadriceps_force.png",
@@ -192,7 +192,7 @@ def test_gait_figures():
 
 
 def test_montecarlo_figures(model, small_battery):
-    from knee_fmu.protocols import Battery, laxity_test, passive_flexion, report_rows
+    from knee_fmu.solve.protocols import Battery, laxity_test, passive_flexion, report_rows
     from knee_fmu.studies.montecarlo import analyse
     from knee_fmu.studies.montecarlo_report import mc_figures
     from knee_fmu.studies.outcomes import battery_outcomes, outcome_info, passive_curves
@@ -260,7 +260,7 @@ def test_sobol_figure(tmp_path):
 
 def test_gait_summary_largest_stance_mean_pressure_is_not_only_at_the_total_peak():
     """Two stance peaks: the largest mean pressure (force / area) is found at the second even where the total peaks first."""
-    from knee_fmu.cosim_report import gait_summary
+    from knee_fmu.report.cosim import gait_summary
 
     res = _gait_result()
     phase = res.columns["Gait.gait.phase"]

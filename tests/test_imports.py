@@ -1,6 +1,7 @@
 """Imports: the import weight (the gait model does not import numba (issue 10) until a LimbEvaluator is built; the gait
 FMU slave does (its per-step kernel is compiled, issue 11); the package's mechanics names still resolve on first use)
-and the import graph (issue 20: no cycle, function-level imports included, and nothing imports the repository root).
+and the import graph (issue 20: no cycle, function-level imports included, nothing imports the repository root, and
+each layer of the package tree imports only the layers below it).
 
 The graph: every ``import`` / ``from ... import`` statement of every module under ``knee_fmu/`` is read with :mod:`ast`
 (anywhere in the module: top level, functions, ``try`` blocks), resolved to the package module it names, and the graph
@@ -29,7 +30,7 @@ def _run(code: str):
 
 
 @pytest.mark.parametrize("module", ["knee_fmu", "knee_fmu.gait", "knee_fmu.cosim",
-                                    "knee_fmu.cosim_report", "knee_fmu.cli", "knee_fmu.studies"])
+                                    "knee_fmu.report.cosim", "knee_fmu.cli.main", "knee_fmu.studies"])
 def test_light_modules_do_not_import_numba(module):
     r = _run(f"import {module}, sys; assert 'numba' not in sys.modules, sorted(m for m in sys.modules if 'numba' in m)[:5]")
     assert r.returncode == 0, r.stderr
@@ -37,9 +38,9 @@ def test_light_modules_do_not_import_numba(module):
 
 def test_mechanics_names_resolve_lazily():
     r = _run("import sys, knee_fmu; assert 'numba' not in sys.modules; f = knee_fmu.solve_equilibrium; "
-             "from knee_fmu import KneeModel, load_model, TibiaLoad; import knee_fmu.equilibrium as e; "
+             "from knee_fmu import KneeModel, load_model, TibiaLoad; import knee_fmu.solve.equilibrium as e; "
              "assert f is e.solve_equilibrium and 'numba' in sys.modules; "
-             "assert knee_fmu.__version__ == __import__('knee_fmu.constants').constants.__version__; "
+             "assert knee_fmu.__version__ == __import__('knee_fmu.core.constants').core.constants.__version__; "
              "assert 'solve_equilibrium' in dir(knee_fmu)")
     assert r.returncode == 0, r.stderr
     r = _run("import knee_fmu; knee_fmu.no_such_name")
@@ -182,3 +183,37 @@ def test_no_subprocess_of_a_repository_root_script():
                 args = [a for arg in node.args for a in (arg.elts if isinstance(arg, (ast.List, ast.Tuple)) else [arg])]
                 bad += [(name, node.lineno) for a in args if _names_a_script(a, scripts)]
     assert not bad, f"package modules running repository-root scripts {scripts} (module, line): {bad}"
+
+
+#: the package's layers, lowest first: a module may import its own layer and the layers before it, never one after.
+#: ``knee_fmu`` itself (``__init__``: the public names, resolved on first use from model and solve) sits with solve.
+LAYERS = ("core", "mechanics", "model", "solve", "interop", "gait", "cosim", "fmu", "report", "studies", "cli")
+ROOT_LAYER = "solve"
+
+
+def layer_of(module: str) -> str:
+    parts = module.split(".")
+    return ROOT_LAYER if len(parts) == 1 else parts[1]
+
+
+def test_every_module_is_in_a_layer():
+    """The top level of the package is the layers' folders and ``__init__`` only: no module outside a layer."""
+    loose = sorted(m for m in module_files() if m != PACKAGE and layer_of(m) not in LAYERS)
+    assert not loose, f"modules outside the layers {LAYERS}: {loose}"
+    assert sorted(p.name for p in PKG_DIR.glob("*.py")) == ["__init__.py"]
+
+
+def test_imports_point_down_the_layers():
+    """Each layer imports only itself and the layers below it (every import statement, function level included)."""
+    graph, _ = import_graph()
+    rank = {name: i for i, name in enumerate(LAYERS)}
+    up = sorted((m, t) for m, targets in graph.items() for t in targets
+                if layer_of(m) in rank and layer_of(t) in rank and rank[layer_of(t)] > rank[layer_of(m)])
+    assert not up, "imports pointing up the layers " + " < ".join(LAYERS) + ":\n" + "\n".join(f"  {m} -> {t}" for m, t in up)
+
+
+def test_the_layer_check_can_fail():
+    """The layer check sees a known downward import and would flag its reverse."""
+    graph, _ = import_graph()
+    assert "knee_fmu.solve.equilibrium" in graph["knee_fmu.interop.opensim_export"]   # imported inside a function
+    assert LAYERS.index(layer_of("knee_fmu.interop.opensim_export")) > LAYERS.index(layer_of("knee_fmu.solve.equilibrium"))

@@ -7,7 +7,7 @@ import sys
 import numpy as np
 import pytest
 
-from knee_fmu.model import tomllib
+from knee_fmu.model.loader import tomllib
 from tests.conftest import ROOT, SHARED
 
 MODELS = ROOT / "models"

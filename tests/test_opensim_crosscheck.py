@@ -15,8 +15,8 @@ import numpy as np
 import pytest
 
 from knee_fmu import load_model
-from knee_fmu.opensim_export import PF_COORDINATE, SHELL_DEPTH, TF_COORDINATES, closed_shell, half_space_orientation
-from knee_fmu.rotations import knee_rotation, rot_z
+from knee_fmu.core.rotations import knee_rotation, rot_z
+from knee_fmu.interop.opensim_export import PF_COORDINATE, SHELL_DEPTH, TF_COORDINATES, closed_shell, half_space_orientation
 
 LIG_REL = 1e-6        # relative, lengths, strains and tensions
 LIG_ABS = 1e-9        # N, floor for bundles that are (nearly) slack
@@ -50,7 +50,7 @@ def osim():
 @pytest.fixture(scope="module")
 def exported(osim, model, tmp_path_factory):
     """The exported .osim loaded back from file, its state and the path."""
-    from knee_fmu.opensim_export import export_osim
+    from knee_fmu.interop.opensim_export import export_osim
 
     path = export_osim(model, tmp_path_factory.mktemp("osim") / "knee.osim")
     m = osim.Model(str(path))
@@ -175,7 +175,7 @@ def test_poses_match_the_project_kinematics(exported, model):
 
 
 def test_patella_path_functions_are_exact(osim, exported, model):
-    from knee_fmu.opensim_export import patella_function_error, patella_function_kind
+    from knee_fmu.interop.opensim_export import patella_function_error, patella_function_kind
 
     if patella_function_kind(osim) != "ExpressionBasedFunction":
         pytest.skip(f"opensim {osim.__version__} has no ExpressionBasedFunction (the spline fallback is tested below)")
@@ -187,7 +187,7 @@ def test_patella_path_functions_are_exact(osim, exported, model):
 @pytest.mark.integration
 def test_patella_spline_fallback_within_1e_9(osim, model, tmp_path, monkeypatch):
     """OpenSim builds without ExpressionBasedFunction get finely sampled SimmSplines."""
-    from knee_fmu import opensim_export
+    from knee_fmu.interop import opensim_export
 
     monkeypatch.setattr(opensim_export, "patella_function_kind", lambda _osim: "SimmSpline")
     m = opensim_export.build_opensim_model(model, tmp_path)
@@ -266,7 +266,7 @@ def test_vastii_line_is_the_models(osim, exported, model, solutions):
 
 
 def test_cli_export_osim(osim, tmp_path, capsys):
-    from knee_fmu.cli import main
+    from knee_fmu.cli.main import main
 
     out = tmp_path / "sub" / "knee.osim"
     assert main(["export-osim", "--out", str(out)]) == 0

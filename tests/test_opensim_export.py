@@ -15,8 +15,8 @@ import numpy as np
 import pytest
 
 from knee_fmu import TibiaLoad, load_model, solve_equilibrium
-from knee_fmu import opensim_export as ox
-from knee_fmu.errors import KneeFmuError
+from knee_fmu.core.errors import KneeFmuError
+from knee_fmu.interop import opensim_export as ox
 
 ROOT = Path(__file__).resolve().parents[1]
 PLANES = ROOT / "models" / "planes_knee.toml"
@@ -149,7 +149,7 @@ def test_patella_path_is_finite_outside_its_range(osim, planes, planes_file):
 
 
 def test_export_refuses_to_overwrite(osim, planes, tmp_path, capsys):
-    from knee_fmu.cli import main
+    from knee_fmu.cli.main import main
 
     out = tmp_path / "knee.osim"
     assert main(["export-osim", "--model", str(PLANES), "--out", str(out)]) == 0

@@ -1,11 +1,11 @@
-"""knee_fmu.opensim_files: round trips, STOFileAdapter headers, and one error naming file, line or column."""
+"""knee_fmu.interop.opensim_files: round trips, STOFileAdapter headers, and one error naming file, line or column."""
 
 import numpy as np
 import pytest
 
-from knee_fmu.errors import KneeFmuError
+from knee_fmu.core.errors import KneeFmuError
 from knee_fmu.gait.opensim import read_mot
-from knee_fmu.opensim_files import OpenSimFileError, read_table, rotational_columns, write_table
+from knee_fmu.interop.opensim_files import OpenSimFileError, read_table, rotational_columns, write_table
 
 from .conftest import SHARED
 

@@ -13,9 +13,9 @@ from pathlib import Path
 
 import pytest
 
-from knee_fmu.cli import main
-from knee_fmu.errors import InputError
-from knee_fmu.outdir import MARKER, check_out, staged
+from knee_fmu.cli.main import main
+from knee_fmu.cli.outdir import MARKER, check_out, staged
+from knee_fmu.core.errors import InputError
 
 ROOT = Path(__file__).resolve().parents[1]
 PLANES = str(ROOT / "models" / "planes_knee.toml")

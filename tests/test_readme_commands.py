@@ -41,7 +41,7 @@ def readme_commands(text=None):
 
 def _options_of(words):
     """Option strings of the (sub)subcommand that ``words`` (after knee-fmu) names."""
-    from knee_fmu.cli import build_parser
+    from knee_fmu.cli.main import build_parser
 
     parser = build_parser()
     for w in words:
@@ -82,7 +82,7 @@ def _tracked_models():
 def test_readme_command_runs(words, tmp_path):
     here = Path(sys.executable).parent / "knee-fmu"
     exe = str(here) if here.is_file() else shutil.which("knee-fmu")
-    cmd = ([exe] if exe else [sys.executable, "-m", "knee_fmu.cli"]) + small(words, tmp_path / "out")
+    cmd = ([exe] if exe else [sys.executable, "-m", "knee_fmu.cli.main"]) + small(words, tmp_path / "out")
     before = _tracked_models()
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=1800, cwd=tmp_path)
     assert r.returncode == 0, f"{' '.join(cmd)}\n{r.stdout[-2000:]}\n{r.stderr[-3000:]}"

@@ -1,4 +1,4 @@
-"""Models side by side in the validation report: knee_fmu.report.model_measures, comparison_table, summary_lines.
+"""Models side by side in the validation report: knee_fmu.report.validation.model_measures, comparison_table, summary_lines.
 
 The battery is a small subset (passive flexion every 5 deg, laxity at 0 and 90 deg) of the default model;
 the second column is the same model under another file name, so both columns must agree exactly.
@@ -14,7 +14,7 @@ ANGLES = (0, 90)
 
 @pytest.fixture(scope="module")
 def small(model):
-    from knee_fmu.protocols import LOAD_CASES, Battery, laxity_test, passive_flexion, report_rows
+    from knee_fmu.solve.protocols import LOAD_CASES, Battery, laxity_test, passive_flexion, report_rows
 
     passive = passive_flexion(model, step_deg=5.0)
     by_angle = {float(a): r for a, r in zip(passive.angles_deg, passive.results)}
@@ -23,7 +23,7 @@ def small(model):
 
 
 def test_measures_agree_with_the_battery(model, small):
-    from knee_fmu.report import model_measures
+    from knee_fmu.report.validation import model_measures
 
     m = model_measures(model, small, wall_s=0.5, stiffness_s=0.004)
     s = small.passive.series(model)
@@ -45,7 +45,7 @@ def test_measures_agree_with_the_battery(model, small):
 
 
 def test_comparison_table_one_column_per_model(model, small):
-    from knee_fmu.report import comparison_table, model_measures, summary_lines
+    from knee_fmu.report.validation import comparison_table, model_measures, summary_lines
 
     other = replace(model, source=str(model.source).replace("planes_knee", "renamed_knee"))
     ms = [model_measures(model, small, 0.5, 0.004), model_measures(other, small, None, None)]
@@ -67,7 +67,7 @@ def test_comparison_table_one_column_per_model(model, small):
 def test_write_validation_with_a_comparison(model, small, tmp_path):
     import json
 
-    from knee_fmu.report import write_validation
+    from knee_fmu.report.validation import write_validation
 
     other = replace(model, source=str(model.source).replace("planes_knee", "renamed_knee"))
     path = write_validation(model, small, tmp_path, wall_s=0.1, compare=[(other, small, 0.1, 0.002)], stiffness_s=0.003)

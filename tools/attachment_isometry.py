@@ -39,7 +39,7 @@ def femur_tibia_bundles(model):
 
 def tibia_in_femur(model, q, points_T):
     """Femur-frame positions (n_pose, n_pt, 3) of tibia points for poses q (n_pose, 7)."""
-    from knee_fmu.rotations import knee_rotation
+    from knee_fmu.core.rotations import knee_rotation
 
     R = knee_rotation(q[:, 0], q[:, 1], q[:, 2])
     return model.knee_centre + q[:, None, 3:6] + np.einsum("pij,nj->pni", R, points_T)
@@ -55,7 +55,7 @@ def pure_flexion_lengths(model, idx, flex_deg=FLEX_DEG):
 
 def passive_path(model):
     """The battery's passive flexion (0-100 deg): angles (deg), coordinates (n,7), bundle lengths (n,18)."""
-    from knee_fmu.protocols import passive_flexion
+    from knee_fmu.solve.protocols import passive_flexion
 
     p = passive_flexion(model)
     return p.angles_deg, np.array([r.q for r in p.results]), np.array([r.ligament_length for r in p.results])

@@ -3,7 +3,7 @@
 Default: the bundled default model (tibial planes fitted to the subject's cartilage), the seed paper's
 configuration (``models/seed_planes_knee.toml``, cadaver-average plateau slopes) and the conforming
 tibial surface (``models/surface_knee.toml``): planes vs surface. Per model
-(:func:`knee_fmu.report.model_measures`): battery rows inside, the physiological constraints, passive
+(:func:`knee_fmu.report.validation.model_measures`): battery rows inside, the physiological constraints, passive
 internal rotation and adduction every 10 deg and the IR change 0 -> 100 deg, the largest bundle strain
 per load case, centre-of-pressure travel, compartment force, area and mean/peak pressure at 0, 30, 60 and
 90 deg and their maxima, battery wall time and the median stiffness-simulation time (the seed's +/-100 N
@@ -25,10 +25,10 @@ DEFAULT_MODELS = tuple(ROOT / "models" / n for n in ("default_knee.toml", "plane
 
 
 def measures(path, repeat=9):
-    """:func:`knee_fmu.report.model_measures` of one model file, with the battery and stiffness-simulation times."""
+    """:func:`knee_fmu.report.validation.model_measures` of one model file, with the battery and stiffness-simulation times."""
     from knee_fmu import load_model
-    from knee_fmu.protocols import run_battery
-    from knee_fmu.report import model_measures, stiffness_time
+    from knee_fmu.report.validation import model_measures, stiffness_time
+    from knee_fmu.solve.protocols import run_battery
 
     model = load_model(path)
     run_battery(model)                      # the first run pays any compilation; the timed one does not
@@ -49,7 +49,7 @@ def outside_table(result):
 
 
 def main(argv=None):
-    from knee_fmu.report import comparison_table
+    from knee_fmu.report.validation import comparison_table
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("models", nargs="*", default=[str(p) for p in DEFAULT_MODELS])

@@ -2,7 +2,7 @@
 
 Reads ``../shared/reference/lenhart2015-R-femur-cartilage.stl`` (femur_distal_r
 frame, metres) and prints, per condyle, the parameters of the variable-radius
-torus used by :mod:`knee_fmu.geometry` in that frame. The printed numbers are
+torus used by :mod:`knee_fmu.model.geometry` in that frame. The printed numbers are
 what ``models/default_knee.toml`` carries; the mesh itself is not shipped.
 
 Usage: python tools/fit_condyles.py [path/to/stl]

@@ -13,7 +13,7 @@ between the tibial spines); in each compartment the central region is the disc o
 x and the femoral condyle crest's z (the ``centre`` z of the model's condyle fit, minus the knee
 centre): the track the condyle rolls on, away from the rising slopes of the tibial spines. The
 height y = a + b x + c z is fitted by area-weighted least squares to the face centres. In the
-model file's convention (``knee_fmu.model``, h = tan(posterior) x + sign tan(side) z with sign +1
+model file's convention (``knee_fmu.model.loader``, h = tan(posterior) x + sign tan(side) z with sign +1
 medial, -1 lateral) the slopes are posterior = atan(b), side = atan(sign c).
 
 The slopes depend on the region (the plateaus are curved); the tool prints that sensitivity too.
@@ -46,7 +46,7 @@ def read_faces(path):
 
 def condyle_track_z(model_path):
     """Tibia-frame z (m) of each femoral condyle's crest, from the model file's condyle fit."""
-    from knee_fmu.model import tomllib
+    from knee_fmu.model.loader import tomllib
 
     data = tomllib.loads(Path(model_path).read_text())
     kc = np.array(data["frames"]["knee_centre"])

@@ -39,9 +39,9 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from knee_fmu.equilibrium import EquilibriumError, TibiaLoad, residual_and_jacobian, solve_equilibrium  # noqa: E402
 from knee_fmu.fmu.knee_slave import INPUTS, REAL_OUTPUTS, KneeModel  # noqa: E402
-from knee_fmu.state import PlausibilityLimits, accepted_flexion_range, check_plausible  # noqa: E402
+from knee_fmu.solve.equilibrium import EquilibriumError, TibiaLoad, residual_and_jacobian, solve_equilibrium  # noqa: E402
+from knee_fmu.solve.state import PlausibilityLimits, accepted_flexion_range, check_plausible  # noqa: E402
 
 LENGTH_SCALE = 0.05   # m: translations compared as the arc they make at 50 mm
 TOLERANCE = 1e-6

@@ -28,9 +28,9 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from knee_fmu.equilibrium import EquilibriumError, TibiaLoad, solve_equilibrium  # noqa: E402
-from knee_fmu.model import load_model  # noqa: E402
-from knee_fmu.plotting import BUNDLE_GROUPS  # noqa: E402
+from knee_fmu.model.loader import load_model  # noqa: E402
+from knee_fmu.report.plotting import BUNDLE_GROUPS  # noqa: E402
+from knee_fmu.solve.equilibrium import EquilibriumError, TibiaLoad, solve_equilibrium  # noqa: E402
 
 #: the report's short labels for plotting.BUNDLE_GROUPS (the one list of bundle groups), in its order
 GROUPS = dict(zip(("ACL", "PCL", "MCL", "LCL+PFL", "capsule", "PT"), (members for _, members in BUNDLE_GROUPS)))

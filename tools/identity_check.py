@@ -43,12 +43,12 @@ MISC_GROUPS = {"misc_force": (0, 3), "misc_moment": (3, 6), "misc_quad_arm": (6,
 
 
 def sweep_solves(model, n_steps=300):
-    """The compiled Newton over the FMU benchmark's sweep (knee_fmu.bench.compiled_sweep): q, residual, iterations,
+    """The compiled Newton over the FMU benchmark's sweep (knee_fmu.studies.bench_model.compiled_sweep): q, residual, iterations,
     status and the element records of every warm solve."""
-    from knee_fmu.bench import compiled_sweep
-    from knee_fmu.equilibrium import MOMENT_WEIGHT, STEP_LIMIT
     from knee_fmu.mechanics.newton import newton
-    from knee_fmu.model import pack
+    from knee_fmu.model.loader import pack
+    from knee_fmu.solve.equilibrium import MOMENT_WEIGHT, STEP_LIMIT
+    from knee_fmu.studies.bench_model import compiled_sweep
     try:
         from knee_fmu.mechanics.data import make_data
     except ImportError:                 # a tree before the model/data split (Packed held the kernels' scratch)
@@ -76,9 +76,9 @@ def sweep_solves(model, n_steps=300):
 
 def collect_model(path):
     from knee_fmu import load_model, solve_equilibrium
-    from knee_fmu.equilibrium import EquilibriumError
-    from knee_fmu.outputs import fmu_outputs
-    from knee_fmu.protocols import LOAD_CASES, run_battery
+    from knee_fmu.solve.equilibrium import EquilibriumError
+    from knee_fmu.solve.outputs import fmu_outputs
+    from knee_fmu.solve.protocols import LOAD_CASES, run_battery
 
     model = load_model(path)
     out = sweep_solves(model)
@@ -182,7 +182,7 @@ def main(argv=None):
     old = {k: old[k] for k in keep}
     new = {k: v for k, v in new.items() if not any(s in k for s in args.ignore)}
     if args.gravity_from:
-        from knee_fmu.constants import GRAVITY
+        from knee_fmu.core.constants import GRAVITY
 
         for k in old:
             if k.endswith("force_bw") or k.startswith("row/passive_contact_"):

@@ -14,8 +14,8 @@ import argparse
 
 import numpy as np
 
-from knee_fmu.equilibrium import EquilibriumError, TibiaLoad, solve_equilibrium
-from knee_fmu.model import load_model
+from knee_fmu.model.loader import load_model
+from knee_fmu.solve.equilibrium import EquilibriumError, TibiaLoad, solve_equilibrium
 
 
 def ie_table(model, angles_deg, loads_n, moment):

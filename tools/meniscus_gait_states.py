@@ -11,9 +11,9 @@ import argparse
 
 import numpy as np
 
-from knee_fmu.equilibrium import TibiaLoad, solve_equilibrium
 from knee_fmu.mechanics.assembly import CON_AREA, CON_FORCE, CON_MENISCUS
-from knee_fmu.model import load_model
+from knee_fmu.model.loader import load_model
+from knee_fmu.solve.equilibrium import TibiaLoad, solve_equilibrium
 from knee_fmu.studies.calibration import GAIT_STANCE_LOADS
 
 

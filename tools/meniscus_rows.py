@@ -11,8 +11,8 @@ from __future__ import annotations
 import argparse
 
 from knee_fmu.mechanics.assembly import CON_FORCE, CON_MENISCUS
-from knee_fmu.model import load_model
-from knee_fmu.protocols import run_battery
+from knee_fmu.model.loader import load_model
+from knee_fmu.solve.protocols import run_battery
 
 
 def forces(res):

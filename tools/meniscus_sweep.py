@@ -17,8 +17,8 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from meniscus_variants import variant_text  # noqa: E402
 
-from knee_fmu.model import load_model  # noqa: E402
-from knee_fmu.protocols import run_battery  # noqa: E402
+from knee_fmu.model.loader import load_model  # noqa: E402
+from knee_fmu.solve.protocols import run_battery  # noqa: E402
 from knee_fmu.studies.calibration import constraint_checks, gait_rotation_check  # noqa: E402
 
 SHOW = (("anterior_100N", (0, 15, 30, 45, 60, 75, 90)), ("posterior_100N", (0, 15, 30)), ("internal_5Nm", (0, 90)),

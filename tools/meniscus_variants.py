@@ -20,8 +20,8 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from ie_stiffness import ie_table  # noqa: E402
 
-from knee_fmu.model import load_model  # noqa: E402
-from knee_fmu.protocols import run_battery  # noqa: E402
+from knee_fmu.model.loader import load_model  # noqa: E402
+from knee_fmu.solve.protocols import run_battery  # noqa: E402
 from knee_fmu.studies.calibration import constraint_checks  # noqa: E402
 
 

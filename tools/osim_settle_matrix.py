@@ -27,7 +27,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from knee_fmu import TibiaLoad, load_model, solve_equilibrium  # noqa: E402
-from knee_fmu import opensim_export as ox  # noqa: E402
+from knee_fmu.interop import opensim_export as ox  # noqa: E402
 
 PERTURBATION = (math.radians(0.3), 3e-4)   # rad, m: the unloaded runs' start offset from the equilibrium
 
@@ -67,8 +67,8 @@ def rim_force_table(model, folder, flexions_deg, loads):
     """Markdown rows: per pose, each compartment's rim force from the project's law (mechanics.meniscus.rim_face_jet summed
     over the compartment's faces) and from the exported meniscus_<side> ElasticFoundationForce, at the project's
     equilibrium."""
+    from knee_fmu.core.rotations import knee_rotation
     from knee_fmu.mechanics.meniscus import rim_face_jet
-    from knee_fmu.rotations import knee_rotation
 
     osim = ox.import_opensim()
     rows = ["| flexion deg | Fx N | compartment | project rim force N | OpenSim N | difference N (vector) | faces on the rim |",

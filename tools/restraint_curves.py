@@ -23,8 +23,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from knee_fmu.equilibrium import EquilibriumError, TibiaLoad, solve  # noqa: E402
-from knee_fmu.model import load_model  # noqa: E402
+from knee_fmu.model.loader import load_model  # noqa: E402
+from knee_fmu.solve.equilibrium import EquilibriumError, TibiaLoad, solve  # noqa: E402
 
 DEFAULT_MODELS = ("default", "planes", "surface", "meniscus", "meniscus_mobile", "calibrated", "hand_tuned", "seed_planes")
 IR, ANTERIOR = 2, 3          # indices of internal_rotation (rad) and anterior (m) in the coordinates
@@ -93,9 +93,9 @@ def model_curves(model, angles_deg, loads_n, moment, ap_force, points):
 
 
 def literature_bands(kind, angle):
-    """Unloaded laxity ranges of the validation battery (knee_fmu/literature.py, the seed paper's cadaver ranges) at
+    """Unloaded laxity ranges of the validation battery (knee_fmu/core/literature.py, the seed paper's cadaver ranges) at
     this flexion: [(load, lo, hi)] as displacement from neutral, deg for 'ie' at +/-5 N.m, mm for 'ap' at +/-100 N."""
-    from knee_fmu.literature import LAXITY_TARGETS
+    from knee_fmu.core.literature import LAXITY_TARGETS
 
     cases = (("internal_5Nm", 5.0, 1.0), ("external_5Nm", -5.0, -1.0)) if kind == "ie" else \
         (("anterior_100N", 100.0, 1.0), ("posterior_100N", -100.0, -1.0))
@@ -111,7 +111,7 @@ def literature_bands(kind, angle):
 def plot(name, rows, angles_deg, loads_n, path):
     """One PNG: IE (top) and AP (bottom) curves per flexion angle, displacement from the zero-load point of each
     compression, with the unloaded literature laxity ranges as bars where the battery has them."""
-    from knee_fmu.plotting import pyplot, save
+    from knee_fmu.report.plotting import pyplot, save
 
     plt = pyplot()
     fig, axes = plt.subplots(2, len(angles_deg), figsize=(4.2 * len(angles_deg), 7.0), squeeze=False)

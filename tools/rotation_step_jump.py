@@ -23,8 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
-from knee_fmu.equilibrium import TibiaLoad, solve_equilibrium
-from knee_fmu.model import load_model
+from knee_fmu.model.loader import load_model
+from knee_fmu.solve.equilibrium import TibiaLoad, solve_equilibrium
 
 INPUTS = ("Gait.quadriceps.force", "Gait.hamstrings.force", "Gait.gastrocnemius.force", "Gait.medial_support.force",
           "Gait.lateral_support.force", "Gait.tibia.load.force.y", "Gait.tibia.load.moment.x", "Gait.tibia.load.moment.y")

@@ -11,8 +11,8 @@ import argparse
 import re
 from pathlib import Path
 
-from knee_fmu.ligaments import reference_lengths
-from knee_fmu.model import load_model
+from knee_fmu.model.loader import load_model
+from knee_fmu.solve.elements import reference_lengths
 
 
 def convert(text, model):

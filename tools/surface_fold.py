@@ -31,10 +31,10 @@ sys.path.insert(0, str(ROOT / "tools"))
 
 from hyperextension import LOAD_COLUMNS, read_results  # noqa: E402
 
-from knee_fmu.constants import COORDINATES  # noqa: E402
-from knee_fmu.equilibrium import EquilibriumError, TibiaLoad, residual, residual_and_jacobian, solve  # noqa: E402
-from knee_fmu.kinematics import FREE  # noqa: E402
-from knee_fmu.model import load_model  # noqa: E402
+from knee_fmu.core.constants import COORDINATES  # noqa: E402
+from knee_fmu.model.loader import load_model  # noqa: E402
+from knee_fmu.solve.elements import FREE  # noqa: E402
+from knee_fmu.solve.equilibrium import EquilibriumError, TibiaLoad, residual, residual_and_jacobian, solve  # noqa: E402
 
 # scales of the free coordinates for the arclength (rad for the rotations, m for the translations and the patella)
 SCALE = np.array([0.01, 0.01, 0.001, 0.001, 0.001, 0.001])

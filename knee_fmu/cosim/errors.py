@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from ..errors import KneeFmuError
+from ..core.errors import KneeFmuError
 
 
 class SystemDescriptionError(KneeFmuError, ValueError):

@@ -23,7 +23,7 @@ import time as _time
 
 import numpy as np
 
-from ..errors import KneeFmuError
+from ..core.errors import KneeFmuError
 from .results import CosimResult
 from .runtime import KINDS, STATUS_NAMES, FmiStatusError, Unit, status_of
 from .system import SystemDescription, validate_system

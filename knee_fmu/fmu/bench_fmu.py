@@ -28,7 +28,7 @@ solve (input and plausibility checks, predictor, history) with its call from Pyt
 Start-up (``bench_start``): seconds from ``fmi2Instantiate`` to the end of
 ``fmi2ExitInitializationMode`` of the first instance in a fresh process, each
 run in its own subprocess with its own fresh extraction folder (as every host
-does). ``fmu_start_cold``: the numba kernel cache (``knee_fmu/jit.py``) empty
+does). ``fmu_start_cold``: the numba kernel cache (``knee_fmu/core/jit.py``) empty
 and the kernels shipped in the FMU ignored, so the kernels compile;
 ``fmu_start_warm``: the median of further fresh processes using the cache the
 cold run filled (what every process after ``build_fmu.py``, which warms the
@@ -53,11 +53,11 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import load_model
-from ..jit import njit
+from ..core.jit import njit
 from ..mechanics import newton as _newton
-from ..outputs import fill_outputs
-from ..state import C_BODY_WEIGHT, C_CENTRE, C_MAXIT, C_MOMENT_WEIGHT, C_MTOL, C_STEP_LIMIT, C_TOL, KneeState
+from ..model.loader import load_model
+from ..solve.outputs import fill_outputs
+from ..solve.state import C_BODY_WEIGHT, C_CENTRE, C_MAXIT, C_MOMENT_WEIGHT, C_MTOL, C_STEP_LIMIT, C_TOL, KneeState
 
 ROOT = Path(__file__).resolve().parents[2]
 STEP = 1e-3  # s, communication step
@@ -134,7 +134,7 @@ class _Layers:
     """
 
     def __init__(self, model, first):
-        from ..model import pack
+        from ..model.loader import pack
         from .knee_slave import REAL_OUTPUTS, KneeModel
 
         self.slave = slave = KneeModel(instance_name="layers")
@@ -150,7 +150,7 @@ class _Layers:
         self.fast_steps = 0
 
     def step(self, k, flexion, quad):
-        from ..state import H_HAS_Q
+        from ..solve.state import H_HAS_Q
 
         slave, times = self.slave, self.times
         state = slave._state

@@ -40,7 +40,7 @@ surfaces, ``tomli`` on Python < 3.11), and writes the matching entries of
 pyproject does not list fails the build). So the gait FMU lists only what its
 import chain uses.
 
-After validation the build warms the compiled-kernel cache (``knee_fmu/jit.py``):
+After validation the build warms the compiled-kernel cache (``knee_fmu/core/jit.py``):
 a fresh process extracts the FMU, instantiates and initializes it and runs a
 few steps, so the numba kernels of this build are in the user's cache and the
 first process after the build starts in about a second; the cached kernels
@@ -693,7 +693,7 @@ s.terminate()
 s.freeInstance()
 loaded = sorted({m.split(".")[0] for m in set(sys.modules) - before})
 package = json.load(open(os.path.join(unzip, "resources", "fmu_bundle.json")))["package"]
-jit = sys.modules.get(package + ".jit")  # the bundled copy's kernel cache policy (knee_fmu/jit.py)
+jit = sys.modules.get(package + ".core.jit")  # the bundled copy's kernel cache policy (knee_fmu/core/jit.py)
 cache = str(jit.package_cache_dir(os.path.join(unzip, "resources", package), package)) if jit else None
 print(json.dumps({"initialize_s": t1 - t0, "steps_s": t2 - t1, "discards": discards, "loaded": loaded, "cache_dir": cache}))
 sys.stdout.flush()
@@ -719,7 +719,7 @@ def warm_cache(fmu: Path, timeout: float = 600.0) -> dict:
 def ship_kernel_cache(fmu: Path, cache_dir: str | None) -> int:
     """Add the warmed kernel cache folder to the FMU as resources/kernel_cache/<folder>/; returns the files added.
 
-    knee_fmu/jit.py copies them into an empty cache folder on the target (numba uses them only where its
+    knee_fmu/core/jit.py copies them into an empty cache folder on the target (numba uses them only where its
     version, the Python version and the CPU match, and compiles otherwise).
     """
     if not cache_dir or not Path(cache_dir).is_dir():
@@ -795,7 +795,7 @@ def main(argv=None) -> int:
                              "Python's headers, and the upstream sdist from the cache or with pip) instead of using the "
                              "ones shipped in knee_fmu/fmu/prebuilt (the default; compiled anyway where none fits)")
     parser.add_argument("--no-warm", action="store_true",
-                        help="do not run each built FMU once to fill the compiled-kernel cache (knee_fmu/jit.py) "
+                        help="do not run each built FMU once to fill the compiled-kernel cache (knee_fmu/core/jit.py) "
                              "and do not ship the cached kernels in the FMU")
     args = parser.parse_args(argv)
     try:

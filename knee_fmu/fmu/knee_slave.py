@@ -1,7 +1,7 @@
 """KneeModel FMU slave: a thin pythonfmu adapter over the knee_fmu Python API.
 
 No physics and no input rules here. Each ``do_step`` hands the inputs to a
-:class:`knee_fmu.state.KneeState` (which validates them, solves the
+:class:`knee_fmu.solve.state.KneeState` (which validates them, solves the
 equilibrium at the end of the communication step with its warm-start /
 continuation / cold-start policy and rejects implausible equilibria) and copies
 the outputs (``outputs.fill_outputs``) into the value-reference array. The common
@@ -49,11 +49,11 @@ from pythonfmu import Boolean, DefaultExperiment, Fmi2Causality, Fmi2Initial, Fm
 from pythonfmu.enums import Fmi2Status
 
 knee = import_module("..", __package__)  # the knee_fmu package (or its renamed copy in an FMU)
-kstate = import_module("..state", __package__)
-_pack = import_module("..model", __package__).pack
-_outputs_mod = import_module("..outputs", __package__)
-PARAMETER_LIMITS = import_module("..model", __package__).PARAMETER_LIMITS
-_errors = import_module("..errors", __package__)
+kstate = import_module("..solve.state", __package__)
+_pack = import_module("..model.loader", __package__).pack
+_outputs_mod = import_module("..solve.outputs", __package__)
+PARAMETER_LIMITS = import_module("..model.loader", __package__).PARAMETER_LIMITS
+_errors = import_module("..core.errors", __package__)
 KneeFmuError, InputError = _errors.KneeFmuError, _errors.InputError
 
 _INF = math.inf
@@ -227,7 +227,7 @@ class KneeModel(Fmi2Slave):
         self._model_file = ""
         self._explicit = set()  # parameters the host has set; only these override the model file
         self._converged, self._iterations = False, 0   # the Boolean and Integer outputs
-        self._state = None       # knee_fmu.state.KneeState: the continuation, from exitInitializationMode on
+        self._state = None       # knee_fmu.solve.state.KneeState: the continuation, from exitInitializationMode on
         self._phase = "instantiated"  # instantiated, initializing, stepping, terminated
         self._time = None        # s, end of the last accepted step (start time before the first)
         self._failure = None     # internal error message: no step until reset
@@ -319,7 +319,7 @@ class KneeModel(Fmi2Slave):
         """Per variable name: unit ('' = dimensionless) and min/max, for build_fmu.py.
 
         Parameter ranges are the model loader's (``model.PARAMETER_LIMITS``), input ranges
-        the ones ``knee_fmu.state`` accepts; ``knee.flexion`` gets its min/max from the
+        the ones ``knee_fmu.solve.state`` accepts; ``knee.flexion`` gets its min/max from the
         bundled model (build_fmu.py fills them from fmu_bundle.json).
         """
         lim = PARAMETER_LIMITS

@@ -2,7 +2,7 @@
 
 One contract, one adapter: each instance holds a :class:`knee_slave.KneeModel`
 (the FMI 2.0 slave's Python object, which owns the parameters, the inputs, the
-:class:`knee_fmu.state.KneeState` and the status rules) and mirrors its
+:class:`knee_fmu.solve.state.KneeState` and the status rules) and mirrors its
 variables here, in the same order (so the same value references), with the
 same names, causalities, variabilities and descriptions. ``build_fmu.py`` then
 writes units and min/max from the same ``variable_metadata()``. The two FMUs

@@ -35,8 +35,8 @@ def _package_root() -> str:
 
 
 _gait = importlib.import_module(_package_root() + ".gait")
-_constants = importlib.import_module(_package_root() + ".constants")
-InputError = importlib.import_module(_package_root() + ".errors").InputError
+_constants = importlib.import_module(_package_root() + ".core.constants")
+InputError = importlib.import_module(_package_root() + ".core.errors").InputError
 anthropometry, limb, cycle_toml, fitting = _gait.anthropometry, _gait.limb, _gait.cycle_toml, _gait.fitting
 muscle_forces = importlib.import_module(_package_root() + ".gait.muscle_forces")
 muscles_mod = importlib.import_module(_package_root() + ".gait.muscles")

@@ -49,7 +49,7 @@ import zipfile
 from dataclasses import dataclass, replace
 from pathlib import Path
 
-from ..errors import KneeFmuError
+from ..core.errors import KneeFmuError
 
 PY_LIMITED_API = "0x030A0000"
 LIBRARY = "libpythonfmu-export.so"

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import InputError
+from ..core.errors import InputError
 
 #: de Leva (1996) Table 4 per sex and segment:
 #: (mass fraction of body mass, COM from the proximal joint as a fraction of

@@ -32,8 +32,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..constants import GRAVITY
-from ..errors import KneeFmuError
+from ..core.constants import GRAVITY
+from ..core.errors import KneeFmuError
 from .anthropometry import LegGeometry
 
 PERIODIC_CHANNELS = (

@@ -15,10 +15,10 @@ from __future__ import annotations
 
 from math import atan2, cos, hypot, inf, sin, sqrt
 
-from ..constants import GRAVITY
-from ..jit import njit
+from ..core.constants import GRAVITY
+from ..core.jit import njit
+from ..core.rotations import mat3_mul
 from ..mechanics.kinematics import zxy as _zxy  # the one dispatcher of zxy_from_trig (a second would share its cache file)
-from ..rotations import mat3_mul
 
 #: layout of the packed constants vector ``pv`` (see LimbEvaluator): index of each entry
 PV = {name: i for i, name in enumerate((

@@ -22,9 +22,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..constants import GRAVITY
-from ..errors import InputError
-from ..rotations import zxy_from_trig
+from ..core.constants import GRAVITY
+from ..core.errors import InputError
+from ..core.rotations import zxy_from_trig
 from .anthropometry import LegGeometry, LegSegments
 from .cycle import _IS_TRANSLATION, PERIODIC_CHANNELS, GaitCycle
 
@@ -232,7 +232,7 @@ SUPPORT_HALF_SPACING = 0.019
 #: lateral offset (m) of the vastii's pull on the tibia in the frontal balance: the default knee's patellar tendon
 #: inserts 7-19 mm lateral of the knee centre (PTm, PTc, PTl); under compression alone its medial-minus-lateral
 #: contact force changes by -0.29 N per N of vastii force at 30 deg flexion and -0.20 at 60 deg (-0.27 to -0.31 at
-#: 0-15 deg), i.e. a valgus moment of 0.25 w = 4.7 mm per N, the mean of 30 and 60 deg (`knee_fmu.equilibrium.
+#: 0-15 deg), i.e. a valgus moment of 0.25 w = 4.7 mm per N, the mean of 30 and 60 deg (`knee_fmu.solve.equilibrium.
 #: solve_equilibrium`, Fy 300 N, Q 80-300 N; planes_knee.toml: -0.35 N per N at 30-60 deg, 6.6 mm)
 SUPPORT_TENDON_OFFSET = 0.0047
 #: the smallest force on either compartment the frontal support keeps in its estimate, body weights

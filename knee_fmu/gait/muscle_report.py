@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..constants import GRAVITY
+from ..core.constants import GRAVITY
 
 #: EMG on-periods (% gait cycle, 0 = heel strike) of normal walking, approximate: the main bursts of the muscle timing
 #: charts of Perry & Burnfield 2010, Gait Analysis: Normal and Pathological Function (2nd ed.), ch. 4-5 (hip, knee and

@@ -19,7 +19,7 @@ try:
 except ModuleNotFoundError:  # Python 3.10
     import tomli as tomllib
 
-from ..errors import InputError
+from ..core.errors import InputError
 
 BODIES = {"pelvis": 0, "femur": 1, "tibia": 2, "calcn": 3, "foot": 3}
 #: how a muscle pulls: along its path ("line"), or through the patellar tendon of the knee ("quadriceps": the knee

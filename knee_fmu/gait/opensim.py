@@ -1,4 +1,4 @@
-"""OpenSim tables (.mot/.sto) for gait: reading (via knee_fmu.opensim_files), IK column mapping, force sets, stance intervals.
+"""OpenSim tables (.mot/.sto) for gait: reading (via knee_fmu.interop.opensim_files), IK column mapping, force sets, stance intervals.
 
 Ground frame (OpenSim): x forward, y up, z right.  Degrees are converted to radians here, once.
 
@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..opensim_files import read_table, rotational_columns
+from ..interop.opensim_files import read_table, rotational_columns
 from .cycle import GaitDataError
 
 # OpenSim coordinate names accepted for each channel, first match wins
@@ -125,10 +125,10 @@ def check_swing_flexion(time, knee_flexion, swings, how: str) -> float:
 def read_mot(path: str | Path, required=()) -> dict:
     """Read an OpenSim .mot/.sto table into {column: array}, rotational columns in radians.
 
-    Reading is :func:`knee_fmu.opensim_files.read_table` (raises
+    Reading is :func:`knee_fmu.interop.opensim_files.read_table` (raises
     OpenSimFileError naming the file, line or column); when the header says
     ``inDegrees=yes`` the rotational columns
-    (:func:`~knee_fmu.opensim_files.rotational_columns`) are converted here, once.
+    (:func:`~knee_fmu.interop.opensim_files.rotational_columns`) are converted here, once.
     """
     table = read_table(path, required)
     columns = dict(table.columns)

@@ -30,8 +30,8 @@ from math import cos, sin, sqrt
 
 import numpy as np
 
-from ..constants import GRAVITY
-from ..jit import njit
+from ..core.constants import GRAVITY
+from ..core.jit import njit
 from . import kernel
 
 #: layout of the static-optimization constants vector ``sp``

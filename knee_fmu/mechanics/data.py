@@ -1,7 +1,7 @@
 """The solve's own data beside the constant model: ``(m, d)`` as MuJoCo's mjModel / mjData.
 
 ``m`` (model.Packed) holds parameters only and is shared by every user of one model; ``d`` (:class:`Data`) is owned by
-one solve sequence (a :class:`knee_fmu.state.KneeState`, one call of the Python API) and holds what the kernels write:
+one solve sequence (a :class:`knee_fmu.solve.state.KneeState`, one call of the Python API) and holds what the kernels write:
 
 - the contact kernels' candidate-face cache (mechanics.contact ``candidates``): scratch, results never depend on it;
 - the mobile menisci's displacement along their planes (mechanics.meniscus ``mobile_solve``): the inner solve's last

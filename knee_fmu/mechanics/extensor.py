@@ -6,7 +6,7 @@ on the anterior femoral shaft; the patellar-tendon bundles (ligaments) carry it 
 
 from __future__ import annotations
 
-from ..jit import njit
+from ..core.jit import njit
 from .kinematics import PATELLA, body_point, patella_rate
 from .vector import dot, norm, scale, sub
 

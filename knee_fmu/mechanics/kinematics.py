@@ -13,8 +13,8 @@ from __future__ import annotations
 import cmath
 from typing import NamedTuple
 
-from ..jit import njit
-from ..rotations import zxy_from_trig
+from ..core.jit import njit
+from ..core.rotations import zxy_from_trig
 
 FEMUR, TIBIA, PATELLA = 0, 1, 2     # constants.BODIES order
 

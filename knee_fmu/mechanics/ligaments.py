@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import cmath
 
-from ..jit import njit
+from ..core.jit import njit
 from .kinematics import body_point
 from .vector import acos_clipped, add, dot, norm, scale, sub
 

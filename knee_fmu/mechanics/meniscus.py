@@ -40,7 +40,7 @@ import cmath
 
 import numpy as np
 
-from ..jit import njit
+from ..core.jit import njit
 from .kinematics import add_tibia_point_force_jacobian, tibia_pose
 
 # Packed.men_geom columns, one row per compartment (SI units, tibia frame)

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..jit import njit
+from ..core.jit import njit
 from .assembly import N_CON_COLS, N_LIG_COLS, N_MISC, evaluate, faces_and_moments
 
-# statuses, shared with knee_fmu.equilibrium.Status
+# statuses, shared with knee_fmu.solve.equilibrium.Status
 CONVERGED, MAX_ITERATIONS, LINE_SEARCH_FAILED, NON_FINITE = 0, 1, 2, 3
 WITH_TRIAL_JACOBIAN = False    # line-search trials: residual (and records) only, the Jacobian once a trial is accepted and not converged
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import cmath
 
-from ..jit import njit
+from ..core.jit import njit
 
 
 @njit

@@ -31,9 +31,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..constants import PATELLAR_TENDON
-from ..constraints import CARTILAGE_RANGE, MIN_COMPARTMENT_BW, MIN_TENSION_N, STRAIN_LIMIT, TONE_RANGE_N, constraint_checks  # noqa: F401  (the constraints' limits, reachable here as before)
-from ..literature import PASSIVE_IR_CHANGE_MIN_DEG
+from ..core.constants import PATELLAR_TENDON
+from ..core.literature import PASSIVE_IR_CHANGE_MIN_DEG
+from ..report.constraints import CARTILAGE_RANGE, MIN_COMPARTMENT_BW, MIN_TENSION_N, STRAIN_LIMIT, TONE_RANGE_N, constraint_checks  # noqa: F401  (the constraints' limits, reachable here as before)
 from .execution import ExecutionPlan, Runner, SampleStore, StudyError, plan_execution
 
 STRAIN_WINDOW = (-0.10, 0.10)
@@ -86,7 +86,7 @@ LOADED_ROTATION_COMPRESSION_N = 700.0
 
 def loaded_rotation_check(model, limit_deg):
     """The loaded internal-rotation span (deg) as a constraint dict like :func:`constraint_checks`' (limit in deg)."""
-    from ..equilibrium import EquilibriumError, TibiaLoad, solve_equilibrium
+    from ..solve.equilibrium import EquilibriumError, TibiaLoad, solve_equilibrium
 
     ir = []
     try:
@@ -125,7 +125,7 @@ def gait_rotation_check(model, limit_deg):
     terminal-stance three minus least of the loading-response three; each reached by load continuation from the unloaded
     equilibrium) as a constraint dict like :func:`constraint_checks`'. A proxy of the gait's stance internal-rotation
     range (the co-simulated loads follow the knee's own pose: 26.4 vs 26.5 deg on the model they come from)."""
-    from ..equilibrium import EquilibriumError, TibiaLoad, solve_equilibrium
+    from ..solve.equilibrium import EquilibriumError, TibiaLoad, solve_equilibrium
 
     ir = []
     try:
@@ -200,7 +200,7 @@ class Variables:
     """The fitted parameters: reference strains of ``bundles`` (then stiffnesses of ``stiffness_bundles``)."""
 
     def __init__(self, model, bundles, stiffness_bundles=(), bounds="table1", fit_tone=False):
-        from ..ligaments import reference_lengths
+        from ..solve.elements import reference_lengths
 
         if bounds not in ("table1", "strain", "neighbourhood"):
             raise StudyError(f"--bounds = {bounds!r}: must be 'table1', 'strain' or 'neighbourhood'")
@@ -285,7 +285,7 @@ class Variables:
 
 def evaluate_calibration(context, x):
     """Sample task: battery rows of the model at variables ``x``."""
-    from ..protocols import run_battery
+    from ..solve.protocols import run_battery
 
     var = context["variables"]
     model = var.apply(context["model"], x)
@@ -390,7 +390,7 @@ class Objective:
 # the study
 
 def default_calibrated_path():
-    from ..model import default_model_path
+    from ..model.loader import default_model_path
 
     return default_model_path().parent / "calibrated_knee.toml"
 
@@ -434,8 +434,8 @@ def run_calibration(model=None, out="calibration_out", model_out=None, bundles=N
     """
     from scipy.optimize import differential_evolution, least_squares
 
-    from .. import load_model
-    from ..protocols import run_battery
+    from ..model.loader import load_model
+    from ..solve.protocols import run_battery
 
     t0 = time.perf_counter()
     if isinstance(max_nfev, bool) or int(max_nfev) != max_nfev or max_nfev < 1:
@@ -751,7 +751,7 @@ def calibrated_model_text(text, slack_length: dict, stiffness: dict, provenance_
 
 
 def write_calibration_report(doc, out):
-    from ..report import model_line
+    from ..report.validation import model_line
 
     lines = ["# Calibration of ligament parameters against the battery\n",
              model_line(doc["model_in"], doc.get("model_contact"), doc.get("model_meniscus")) + "\n",

@@ -33,7 +33,7 @@ import traceback
 from dataclasses import dataclass
 from pathlib import Path
 
-from ..errors import KneeFmuError
+from ..core.errors import KneeFmuError
 
 SCHEDULER_ENV = "KNEE_FMU_SCHEDULER"
 MODES = ("serial", "processes", "dask")

@@ -56,8 +56,8 @@ def run_monte_carlo(model=None, n=36, seed=1, out="mc_out", plan: ExecutionPlan 
     Raises:
         StudyError: bad options (before any sample runs).
     """
-    from .. import load_model
-    from ..protocols import run_battery
+    from ..model.loader import load_model
+    from ..solve.protocols import run_battery
 
     t0 = time.perf_counter()
     if isinstance(n, bool) or int(n) != n or n < 2:

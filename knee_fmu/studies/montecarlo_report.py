@@ -8,8 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import literature as lit
-from ..report import model_line
+from ..core import literature as lit
+from ..report.validation import model_line
 from .outcomes import CURVE_STEP_DEG
 from .parameters import short_name
 from .statistics import SIGNIFICANCE_P, SIGNIFICANCE_R, significance_markdown
@@ -59,7 +59,7 @@ FIGURES = (("mc_fig_s1_anterior_posterior.png", ("anterior_100N", "posterior_100
 
 def write_mc_plots(doc, rows, nominal_battery, model, out, bar_angle_deg=0):
     """Write :func:`mc_figures` as PNG into ``out`` and close them; returns the paths."""
-    from ..plotting import save
+    from ..report.plotting import save
 
     return [save(f, Path(out) / name) for name, f in mc_figures(doc, rows, nominal_battery, model, bar_angle_deg).items()]
 
@@ -73,7 +73,7 @@ def mc_figures(doc, rows, nominal_battery, model, bar_angle_deg=0) -> dict:
     """
     from matplotlib.patches import Patch
 
-    from ..plotting import LEGEND_FONTSIZE, pyplot
+    from ..report.plotting import LEGEND_FONTSIZE, pyplot
 
     plt = pyplot()
     params, outs = doc["parameters"], doc["outcomes"]
@@ -137,7 +137,7 @@ def _band(ax, x, V, color, label):
 
 
 def _legend_below(ax, ncol=2, dy=-0.14):
-    from ..plotting import LEGEND_FONTSIZE
+    from ..report.plotting import LEGEND_FONTSIZE
 
     ax.legend(fontsize=LEGEND_FONTSIZE, ncol=ncol, loc="upper center", bbox_to_anchor=(0.5, dy), frameon=False)
 

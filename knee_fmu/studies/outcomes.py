@@ -64,7 +64,7 @@ def evaluate_battery(context, x):
 
     ``context``: {"model": KneeModel, "parameters": names, "curves": bool}.
     """
-    from ..protocols import run_battery
+    from ..solve.protocols import run_battery
 
     model = apply_parameters(context["model"], context["parameters"], x)
     battery = run_battery(model)

@@ -187,8 +187,8 @@ def run_sobol(model=None, out="sobol_out", base_n=DEFAULT_BASE_N, seed=1, parame
     Raises:
         StudyError: bad options, before any sample runs.
     """
-    from .. import load_model
-    from ..protocols import run_battery
+    from ..model.loader import load_model
+    from ..solve.protocols import run_battery
 
     t0 = time.perf_counter()
     base_n = check_base_n(base_n)
@@ -305,7 +305,7 @@ def _mat(a):
 
 
 def write_sobol_report(doc, out):
-    from ..report import model_line
+    from ..report.validation import model_line
 
     lines = ["# Sobol sensitivity indices\n", model_line(doc["model"], doc.get("model_contact"), doc.get("model_meniscus")) + "\n",
              f"{len(doc['parameters'])} parameters ({doc['subset']}); {doc['distributions']}. Saltelli sampling, base "
@@ -359,7 +359,7 @@ def sobol_figure(doc, outcomes=None, max_panels=9):
     ``outcomes``: names to show (default: MAIN_OUTCOMES present in the study, then the others by largest ST,
     at most ``max_panels``).
     """
-    from ..plotting import LEGEND_FONTSIZE, panel_grid, pyplot
+    from ..report.plotting import LEGEND_FONTSIZE, panel_grid, pyplot
     from .parameters import short_name
 
     plt = pyplot()
@@ -404,7 +404,7 @@ def _label(param, short_name):
 
 def write_sobol_figure(doc, out):
     """Write :func:`sobol_figure` to ``OUT/sobol_indices.png``; returns the path (None when no outcome has indices)."""
-    from ..plotting import save
+    from ..report.plotting import save
 
     try:
         fig = sobol_figure(doc)

@@ -1,6 +1,6 @@
 """A second walking trial made from the reference one: resampled, time-shifted, slowed, rescaled, in radians.
 
-Written with knee_fmu.opensim_files.write_table, so the user-data path reads a
+Written with knee_fmu.interop.opensim_files.write_table, so the user-data path reads a
 file this project wrote (version=3 header, inDegrees=no) as well as OpenSim's.
 """
 
@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from knee_fmu.opensim_files import read_table, rotational_columns, write_table
+from knee_fmu.interop.opensim_files import read_table, rotational_columns, write_table
 
 
 def derived_trial(ik_path, grf_path, out_dir, shift=0.37, slow=1.08, mass_ratio=1.15, ik_rate=120.0,
@@ -113,7 +113,7 @@ def walking_trial(out_dir, cycles: int = 3, body_mass: float = 70.0, height: flo
     0.2 BW each in swing, with the columns of
     the measured-contact format).  nan_at: s, a NaN written into knee_angle_r there.  Returns the three paths.
     """
-    from knee_fmu.constants import GRAVITY
+    from knee_fmu.core.constants import GRAVITY
     from knee_fmu.gait import cycle_toml, limb
     from knee_fmu.gait.cycle import evaluate
 

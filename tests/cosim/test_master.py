@@ -10,6 +10,7 @@ fmpy = pytest.importorskip("fmpy")
 pythonfmu = pytest.importorskip("pythonfmu")
 
 from knee_fmu import cosim  # noqa: E402
+from knee_fmu.report import cosim as cosim_report  # noqa: E402
 from tests.slaves.build import build_tiny_fmu  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -162,7 +163,7 @@ def test_gait_and_knee_short_stance_window(real_fmus, tmp_path):
     desc = replace(desc, fmus=tuple(replace(f, path=work / f.path.name) for f in desc.fmus))
     res = cosim.run_system(desc, progress=False)
     assert res.completed, res.message
-    summary = cosim.write_gait_report(res, tmp_path / "out", 77.5)
+    summary = cosim_report.write_gait_report(res, tmp_path / "out", 77.5)
     for name in ("results.csv", "summary.md", "summary.json", "contact_bw.png"):
         assert (tmp_path / "out" / name).is_file()
     assert summary["steps"] == 20 and np.isfinite(summary["peak_total_contact_bw"])

@@ -14,7 +14,9 @@ import numpy as np
 import pytest
 from cosim_trials import ROOT, built_fmus, walking_trial
 
-from knee_fmu.cosim_report import (
+from knee_fmu.gait import GaitDataError
+from knee_fmu.gait.opensim import body_mass_from_grf, check_swing_flexion, knee_flexion_source, read_mot
+from knee_fmu.report.cosim import (
     MeasuredContactError,
     compare_measured_contact,
     compare_trial_kinematics,
@@ -22,8 +24,6 @@ from knee_fmu.cosim_report import (
     trial_kinematics_figure,
     write_gait_report,
 )
-from knee_fmu.gait import GaitDataError
-from knee_fmu.gait.opensim import body_mass_from_grf, check_swing_flexion, knee_flexion_source, read_mot
 
 SHARED = Path(os.environ.get("KNEE_FMU_SHARED", ROOT.parent / "shared"))
 JW = SHARED / "reference" / "grandchallenge-jw"
@@ -117,7 +117,7 @@ def _feet(grf, t0=-np.inf):
 
 
 def test_mass_from_whole_strides_with_every_foot_on_a_plate(walk):
-    from knee_fmu.constants import GRAVITY
+    from knee_fmu.core.constants import GRAVITY
     from knee_fmu.gait import cycle_toml
 
     _, grf_path, _ = walk
@@ -217,7 +217,7 @@ def test_measured_file_errors_name_line_and_column(tmp_path, text, words):
 # ---------------------------------------------------------------- reports with whatever names came in
 
 def test_trial_comparison_and_figure_with_gait2392_names(tmp_path):
-    from knee_fmu.opensim_files import write_table
+    from knee_fmu.interop.opensim_files import write_table
     from tests.test_figures import _gait_result
 
     res = _gait_result()
@@ -265,7 +265,7 @@ def test_swing_peak_above_the_stance_peak_is_flagged(tmp_path):
     s = write_gait_report(res, tmp_path / "out", 70.0)
     assert s["swing_peak_above_stance_peak"] and s["peak_swing_cycle_pct"] == pytest.approx(95, abs=1)
     assert "flag: swing peak above the stance peak" in (tmp_path / "out" / "summary.md").read_text()
-    from knee_fmu.cosim_report import gait_figures
+    from knee_fmu.report.cosim import gait_figures
 
     fig = gait_figures(res, 70.0)["contact_bw.png"]
     assert any("above the stance peak" in t.get_text() for t in fig.axes[0].get_legend().get_texts())

@@ -1,5 +1,5 @@
 """Gait summary: contact area and pressure beside the literature, and the stance knee coordinates beside a
-trial's own (knee_fmu.cosim_report.compare_trial_kinematics, trial_kinematics.png, summary.md).
+trial's own (knee_fmu.report.cosim.compare_trial_kinematics, trial_kinematics.png, summary.md).
 
 The gait result is the synthetic one of tests/test_figures.py; the trial is written here as an IK .mot in
 degrees and metres whose coordinates are the model's plus known offsets, so the RMS differences are known.
@@ -11,8 +11,8 @@ import json
 import numpy as np
 import pytest
 
-from knee_fmu.cosim_report import TRIAL_KNEE_COORDINATES, compare_trial_kinematics, write_gait_report
-from knee_fmu.opensim_files import write_table
+from knee_fmu.interop.opensim_files import write_table
+from knee_fmu.report.cosim import TRIAL_KNEE_COORDINATES, compare_trial_kinematics, write_gait_report
 from tests.conftest import SHARED
 from tests.test_figures import _gait_result, check_figure
 
@@ -91,7 +91,7 @@ def test_summary_and_figure(tmp_path):
     assert "## Stance secondary kinematics beside the trial's own knee coordinates" in md
     assert "| internal rotation (knee_rot_r) |" in md and "| +2.00 deg |" in md      # model - trial = +2 deg
     assert "| user trial |" not in md                                             # not mistaken for the user trial table
-    from knee_fmu.cosim_report import trial_kinematics_figure
+    from knee_fmu.report.cosim import trial_kinematics_figure
 
     labels = check_figure(trial_kinematics_figure(res, summary["kinematics_vs_trial"]), 1 + len(OFFSETS))
     assert all(any(lab.startswith("trial knee_") for lab in v) for v in labels.values())
@@ -106,8 +106,8 @@ def test_summary_and_figure(tmp_path):
 @pytest.mark.skipif(not (SHARED / "reference" / "overground_17_ik.mot").is_file(),
                     reason="the walking trial ../shared/reference/overground_17_ik.mot is not present")
 def test_the_shared_trial_has_the_compared_columns_in_its_units():
-    from knee_fmu.cosim_report import normative_trial_window
     from knee_fmu.gait.opensim import read_mot
+    from knee_fmu.report.cosim import normative_trial_window
 
     ik = read_mot(SHARED / "reference" / "overground_17_ik.mot")           # rotations read in rad (inDegrees=yes)
     hs, dur = normative_trial_window()

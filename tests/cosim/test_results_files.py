@@ -7,9 +7,9 @@ import pytest
 from cosim_trials import ROOT, built_fmus
 
 from knee_fmu.cosim.results import CosimResult
-from knee_fmu.cosim_report import JAM_COORDINATES, write_gait_report, write_opensim_results
 from knee_fmu.gait.opensim import read_mot
-from knee_fmu.opensim_files import read_table
+from knee_fmu.interop.opensim_files import read_table
+from knee_fmu.report.cosim import JAM_COORDINATES, write_gait_report, write_opensim_results
 
 
 def fake_result(n=50):

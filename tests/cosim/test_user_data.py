@@ -16,7 +16,7 @@ fmpy = pytest.importorskip("fmpy")
 pythonfmu = pytest.importorskip("pythonfmu")
 
 from knee_fmu import cosim  # noqa: E402
-from knee_fmu.cosim_report import write_gait_report  # noqa: E402
+from knee_fmu.report.cosim import write_gait_report  # noqa: E402
 from tests.slaves.build import build_tiny_fmu  # noqa: E402
 
 SHARED = Path(os.environ.get("KNEE_FMU_SHARED", ROOT.parent / "shared"))
@@ -89,7 +89,7 @@ def _walk_cases(tmp_path):
     short_kcf = tmp_path / "short_kcf.csv"
     short_kcf.write_text("\n".join(kcf.read_text().splitlines()[:60]) + "\n")
     right_only = tmp_path / "right_only.mot"
-    from knee_fmu.opensim_files import read_table, write_table
+    from knee_fmu.interop.opensim_files import read_table, write_table
 
     cols = {k: v for k, v in read_table(grf).columns.items() if not k.startswith("1_")}
     write_table(right_only, cols)

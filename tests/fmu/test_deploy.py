@@ -214,8 +214,8 @@ def test_package_name_changes_with_the_content_of_the_build(tmp_path):
     assert replace(spec, digest=second).package == f"knee_fmu_kneemodel_{second}"
 
 
-# ---------------------------------------------------------------- knee_fmu.jit: the content-keyed cache (no build)
-_KERNEL = '''from knee_fmu.jit import njit
+# ---------------------------------------------------------------- knee_fmu.core.jit: the content-keyed cache (no build)
+_KERNEL = '''from knee_fmu.core.jit import njit
 
 
 @njit
@@ -260,6 +260,6 @@ def test_jit_cache_is_keyed_on_content_not_on_folder(tmp_path):
 
 
 def test_jit_refuses_a_cache_argument():
-    from knee_fmu.jit import njit
+    from knee_fmu.core.jit import njit
     with pytest.raises(TypeError, match="cache=True"):
         njit(cache=True)

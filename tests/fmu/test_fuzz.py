@@ -14,14 +14,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from knee_fmu.state import accepted_flexion_range
+from knee_fmu.solve.state import accepted_flexion_range
 
 pytest.importorskip("pythonfmu")
 
-import knee_fmu.state as kstate  # noqa: E402
+import knee_fmu.solve.state as kstate  # noqa: E402
 from knee_fmu import EquilibriumError, load_model  # noqa: E402
 from knee_fmu.fmu.knee_slave import REAL_OUTPUTS, KneeModel  # noqa: E402
-from knee_fmu.model import PARAMETER_LIMITS  # noqa: E402
+from knee_fmu.model.loader import PARAMETER_LIMITS  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
 H = 1e-3

@@ -18,8 +18,8 @@ from fmpy import simulate_fmu  # noqa: E402
 from fmpy.validation import validate_fmu  # noqa: E402
 
 import knee_fmu  # noqa: E402
-from knee_fmu.model import PARAMETER_LIMITS  # noqa: E402
-from knee_fmu.state import INPUT_LIMITS, KneeState, accepted_flexion_range  # noqa: E402
+from knee_fmu.model.loader import PARAMETER_LIMITS  # noqa: E402
+from knee_fmu.solve.state import INPUT_LIMITS, KneeState, accepted_flexion_range  # noqa: E402
 
 pytestmark = [pytest.mark.fmu, pytest.mark.integration]
 
@@ -156,7 +156,7 @@ def test_laxity_through_tibia_load_inputs(open_knee, model):
     """Anterior drawer (100 N at 30 deg, vastii at tone) through tibia.load.force.x, as the battery runs it."""
     from types import SimpleNamespace
 
-    protocols = pytest.importorskip("knee_fmu.protocols")
+    protocols = pytest.importorskip("knee_fmu.solve.protocols")
     flexion, force = 30.0 * DEG, 100.0
     knee = open_knee()
     knee.initialize(**{"knee.flexion": flexion})  # initial solve = the battery's unloaded equilibrium

@@ -9,9 +9,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from knee_fmu.constants import GRAVITY
+from knee_fmu.core.constants import GRAVITY
+from knee_fmu.core.rotations import euler_zxy, knee_rotation, rot_z, rotation_zxy
 from knee_fmu.gait import cycle as gait_cycle
-from knee_fmu.rotations import euler_zxy, knee_rotation, rot_z, rotation_zxy
 
 G = np.array([0.0, -GRAVITY, 0.0])
 

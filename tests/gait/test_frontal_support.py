@@ -5,7 +5,7 @@ that without it the gait model is unchanged."""
 import numpy as np
 import pytest
 
-from knee_fmu.constants import GRAVITY
+from knee_fmu.core.constants import GRAVITY
 from knee_fmu.gait import anthropometry, cycle_toml, limb
 
 from . import limb_oracle
@@ -224,8 +224,8 @@ def test_half_spacing_and_tendon_offset_are_the_default_knee_models():
     pressure under 1 body weight of compression is 19 +- 1 mm at 0-60 deg; the change of its medial-minus-lateral
     contact force per N of vastii force under compression alone, times -w, is the tendon offset within 2 mm at
     30-60 deg."""
-    from knee_fmu.equilibrium import TibiaLoad, solve_equilibrium
-    from knee_fmu.model import load_model
+    from knee_fmu.model.loader import load_model
+    from knee_fmu.solve.equilibrium import TibiaLoad, solve_equilibrium
 
     model = load_model()
     w, zq = limb.SUPPORT_HALF_SPACING, limb.SUPPORT_TENDON_OFFSET

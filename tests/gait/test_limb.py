@@ -6,10 +6,10 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from knee_fmu.constants import GRAVITY as G
+from knee_fmu.core.constants import GRAVITY as G
+from knee_fmu.core.rotations import euler_zxy, knee_rotation
 from knee_fmu.gait import anthropometry, cycle_toml, limb
 from knee_fmu.gait.cycle import PERIODIC_CHANNELS, STANCE_CHANNELS
-from knee_fmu.rotations import euler_zxy, knee_rotation
 
 from . import limb_oracle
 

@@ -6,7 +6,7 @@ import json
 import numpy as np
 import pytest
 
-from knee_fmu.constants import GRAVITY
+from knee_fmu.core.constants import GRAVITY
 from knee_fmu.gait.muscle_report import compare_contact, comparison_table
 
 

@@ -5,7 +5,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from knee_fmu.constants import GRAVITY
+from knee_fmu.core.constants import GRAVITY
 from knee_fmu.gait import normative
 
 REF = Path(__file__).resolve().parents[2] / ".." / "shared" / "reference"

@@ -5,7 +5,7 @@ user-given OpenSim forces."""
 import numpy as np
 import pytest
 
-from knee_fmu.errors import InputError
+from knee_fmu.core.errors import InputError
 from knee_fmu.gait import anthropometry, cycle_toml, limb
 from knee_fmu.gait import static_optimization as so
 from knee_fmu.gait.muscle_forces import GivenForces

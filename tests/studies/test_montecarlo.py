@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from knee_fmu.studies.cli import main
+from knee_fmu.cli.studies import main
 from knee_fmu.studies.execution import Runner, SampleStore, StudyError, plan_execution
 from knee_fmu.studies.montecarlo import run_monte_carlo
 from knee_fmu.studies.outcomes import evaluate_battery

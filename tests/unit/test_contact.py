@@ -5,10 +5,10 @@ import dataclasses
 import numpy as np
 import pytest
 
-from knee_fmu import contact
-from knee_fmu.equilibrium import element_results, potential_energies, residual
 from knee_fmu.mechanics.assembly import MISC_CONTACT_FORCE, MISC_CONTACT_MOMENT
 from knee_fmu.mechanics.contact import face_energy, face_force
+from knee_fmu.solve import elements as contact
+from knee_fmu.solve.equilibrium import element_results, potential_energies, residual
 
 
 def flat_patch_model(model, depth, side=0, n=10, edge=0.001):
@@ -71,7 +71,7 @@ def test_planes_just_touch_in_full_extension(model):
 
 def test_plateau_slopes():
     from knee_fmu import load_model
-    from knee_fmu.model import default_model_path
+    from knee_fmu.model.loader import default_model_path
 
     # the seed's slopes live in the seed-planes model; the default's are fitted (tests/test_model_files.py)
     med, lat = load_model(default_model_path().parent / "seed_planes_knee.toml").plane_normal

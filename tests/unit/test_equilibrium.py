@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from knee_fmu import EquilibriumError, Status, TibiaLoad, check_jacobian, load_model, solve_equilibrium
-from knee_fmu.equilibrium import MESSAGES, element_results, potential_energies, residual, residual_and_jacobian
 from knee_fmu.mechanics.assembly import CON_FORCE, LIG_TENSION, MISC_MOMENT
+from knee_fmu.solve.equilibrium import MESSAGES, element_results, potential_energies, residual, residual_and_jacobian
 
 
 def test_jacobian_matches_finite_differences(model, unloaded_30):
@@ -137,7 +137,7 @@ def test_pure_python_run_equals_the_compiled_one(tmp_path):
     script.write_text(
         "import json, sys, numpy as np\n"
         "from knee_fmu import TibiaLoad, load_model\n"
-        "from knee_fmu.equilibrium import residual_and_jacobian\n"
+        "from knee_fmu.solve.equilibrium import residual_and_jacobian\n"
         "import numba\n"
         "assert numba.config.DISABLE_JIT\n"
         f"r, j = residual_and_jacobian(load_model(), np.array({q!r}), 300.0, TibiaLoad((50.0, 0, 0), (0, 2.0, 0)))\n"
@@ -152,7 +152,7 @@ def test_pure_python_run_equals_the_compiled_one(tmp_path):
 
 
 def test_scalar_rotation_equals_batched():
-    from knee_fmu.kinematics import rotation_zxy
+    from knee_fmu.core.rotations import rotation_zxy
 
     angles = (0.3, -0.2, 0.7)
     batched = rotation_zxy(*[np.array([a]) for a in angles])[0]
@@ -160,7 +160,8 @@ def test_scalar_rotation_equals_batched():
 
 
 def test_kernel_pose_is_the_shared_rotation(model, unloaded_30):
-    from knee_fmu.kinematics import knee_rotation, poses
+    from knee_fmu.core.rotations import knee_rotation
+    from knee_fmu.solve.elements import poses
 
     R, p, E, _, _ = poses(model, unloaded_30.q)
     np.testing.assert_allclose(R, knee_rotation(*unloaded_30.q[:3]), atol=1e-15)
@@ -176,8 +177,8 @@ def test_kernel_pose_is_the_shared_rotation(model, unloaded_30):
 
 
 def test_tibia_pose_in_ground_composes_femur_and_knee(model, unloaded_30):
-    from knee_fmu.kinematics import euler_zxy, knee_rotation, rotation_zxy
-    from knee_fmu.outputs import tibia_pose_in_ground
+    from knee_fmu.core.rotations import euler_zxy, knee_rotation, rotation_zxy
+    from knee_fmu.solve.outputs import tibia_pose_in_ground
 
     p, angles = tibia_pose_in_ground(model, unloaded_30.q, (0.1, 0.9, -0.05), (0.2, 0.05, -0.1))
     R_GF = rotation_zxy(0.2, 0.05, -0.1)

@@ -16,10 +16,10 @@ import numpy as np
 import pytest
 
 from knee_fmu import load_model
-from knee_fmu.equilibrium import TibiaLoad
 from knee_fmu.mechanics.data import Data, make_data
-from knee_fmu.model import Packed, pack
-from knee_fmu.state import KneeInputs, KneeState
+from knee_fmu.model.loader import Packed, pack
+from knee_fmu.solve.equilibrium import TibiaLoad
+from knee_fmu.solve.state import KneeInputs, KneeState
 
 MODELS = Path(__file__).resolve().parents[2] / "models"
 MOBILE = MODELS / "meniscus_mobile_knee.toml"
@@ -158,7 +158,7 @@ def test_api_solves_do_not_depend_on_the_solves_before(mobile):
     """A solve of the Python API without a state starts its menisci at rest (its data lent from the model's pool, the
     candidate cache kept): the same solve gives the same bits before and after others, and as on a fresh model."""
     from knee_fmu import solve_equilibrium
-    from knee_fmu.equilibrium import residual_and_jacobian
+    from knee_fmu.solve.equilibrium import residual_and_jacobian
 
     x = inputs(5)
     first = solve_equilibrium(mobile, x.flexion, x.quadriceps_force, x.load)
@@ -174,9 +174,9 @@ def test_api_solves_do_not_depend_on_the_solves_before(mobile):
 
 def test_a_declined_or_failed_step_leaves_the_menisci_where_they_were(mobile):
     """The compiled warm step declining (-1) and a step that fails every way change nothing, the menisci included."""
-    from knee_fmu.equilibrium import EquilibriumError
-    from knee_fmu.outputs import output_layout, output_names
-    from knee_fmu.state import H_MEN, N_U, PlausibilityLimits, warm_step
+    from knee_fmu.solve.equilibrium import EquilibriumError
+    from knee_fmu.solve.outputs import output_layout, output_names
+    from knee_fmu.solve.state import H_MEN, N_U, PlausibilityLimits, warm_step
 
     ok = KneeState()
     run(ok, mobile, range(3))

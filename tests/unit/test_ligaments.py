@@ -7,7 +7,9 @@ import numpy as np
 import pytest
 
 from knee_fmu import ModelValidationError, default_model_path, load_model
-from knee_fmu.ligaments import blankevoort_energy, blankevoort_force, bundle_lengths, potential_energy, reference_pose, sphere_wrap, wrap_clearance
+from knee_fmu.mechanics.ligaments import blankevoort_energy, blankevoort_force, sphere_wrap
+from knee_fmu.model.bundle_paths import reference_pose
+from knee_fmu.solve.elements import bundle_lengths, potential_energy, wrap_clearance
 
 K = 2000.0      # [N per unit strain]
 E_T = 0.03      # transition strain
@@ -130,7 +132,7 @@ def test_generalized_forces_are_minus_energy_gradient(model, unloaded_30):
     """Ligament generalized forces equal -dV/dq (conservative springs): contact and vastii switched off."""
     import dataclasses
 
-    from knee_fmu.equilibrium import residual
+    from knee_fmu.solve.equilibrium import residual
 
     lig_only = dataclasses.replace(model, cartilage_stiffness=0.0)
     q = unloaded_30.q

@@ -7,11 +7,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from knee_fmu.equilibrium import TibiaLoad, check_jacobian, potential_energies, solve_equilibrium
 from knee_fmu.mechanics import assembly
 from knee_fmu.mechanics import meniscus as mn
 from knee_fmu.mechanics.data import make_data
-from knee_fmu.model import ModelValidationError, load_model, pack
+from knee_fmu.model.loader import ModelValidationError, load_model, pack
+from knee_fmu.solve.equilibrium import TibiaLoad, check_jacobian, potential_energies, solve_equilibrium
 
 ROOT = Path(__file__).resolve().parents[2]
 BASE = ROOT / "models" / "planes_knee.toml"

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from knee_fmu import load_model, solve_equilibrium
-from knee_fmu.cli import solve_report
-from knee_fmu.outputs import fmu_outputs, output_names
+from knee_fmu.cli.main import solve_report
+from knee_fmu.solve.outputs import fmu_outputs, output_names
 
 
 @pytest.fixture(scope="module")

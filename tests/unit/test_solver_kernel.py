@@ -5,14 +5,15 @@ compiled Newton's independence of the candidate cache."""
 import numpy as np
 import pytest
 
-from knee_fmu import contact, load_model
-from knee_fmu.equilibrium import MOMENT_WEIGHT, STEP_LIMIT, TibiaLoad, solve_equilibrium
+from knee_fmu import load_model
 from knee_fmu.mechanics import assembly
 from knee_fmu.mechanics import contact as kc
 from knee_fmu.mechanics.data import make_data
 from knee_fmu.mechanics.ligaments import sphere_wrap
 from knee_fmu.mechanics.newton import newton
-from knee_fmu.model import default_model_path, pack
+from knee_fmu.model.loader import default_model_path, pack
+from knee_fmu.solve import elements as contact
+from knee_fmu.solve.equilibrium import MOMENT_WEIGHT, STEP_LIMIT, TibiaLoad, solve_equilibrium
 
 SURFACE_MODEL = default_model_path().parent / "surface_knee.toml"
 MENISCUS_MODEL = default_model_path().parent / "meniscus_knee.toml"
@@ -248,7 +249,7 @@ def test_surface_sweep_solves_do_not_depend_on_the_candidate_cache(surface_model
     """The compiled Newton over the FMU benchmark's sweep of warm solves on the height field (faces crossing cells, the
     keys reused over many steps, fine and coarse rescans): the same solves, bit for bit, as with every candidate set
     scanned anew before each solve (a second kernel data of the one model, its cache invalidated every time)."""
-    from knee_fmu.bench import compiled_sweep
+    from knee_fmu.studies.bench_model import compiled_sweep
 
     m = pack(surface_model)
     kept, fresh = make_data(m), make_data(m)

@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 
 from knee_fmu import EquilibriumError, TibiaLoad, solve_equilibrium
-from knee_fmu.errors import InputError
-from knee_fmu.model import pack
-from knee_fmu.outputs import fmu_outputs, output_layout, output_names
-from knee_fmu.state import (
+from knee_fmu.core.errors import InputError
+from knee_fmu.model.loader import pack
+from knee_fmu.solve.outputs import fmu_outputs, output_layout, output_names
+from knee_fmu.solve.state import (
     H_HAS_Q,
     INPUT_LIMITS,
     N_U,
@@ -70,7 +70,7 @@ def test_implausible_warm_result_falls_back(model, monkeypatch):
     """A warm start that 'converges' onto an implausible pose is rejected; the cold start is used."""
     state = KneeState(limits=PlausibilityLimits())
     state.step(model, (10 * DEG, 50.0), 0.0)
-    import knee_fmu.state as st
+    import knee_fmu.solve.state as st
     real = st.solve
     calls = []
 
@@ -94,7 +94,7 @@ def test_failure_raises_and_leaves_the_state_unchanged(model, monkeypatch):
     state = KneeState()
     state.step(model, (10 * DEG, 50.0), 0.0)
     snapshot = json.dumps(state.to_dict())
-    import knee_fmu.state as st
+    import knee_fmu.solve.state as st
 
     def fail(*args, **kwargs):
         raise EquilibriumError("forced", residual=np.ones(6), last_iterate=np.zeros(7), status=None)
@@ -156,7 +156,7 @@ def test_tolerance_outside_its_range_is_refused():
 
 def test_failed_warm_start_ramps_in_sub_steps(model, monkeypatch):
     """A small flexion change whose warm starts fail is continued in sub-steps before the cold start."""
-    import knee_fmu.state as st
+    import knee_fmu.solve.state as st
     state = KneeState()
     state.step(model, (20 * DEG, 50.0), 0.0)
     real = st.solve
@@ -334,7 +334,7 @@ def test_history_views_copies_and_in_place_assign(model):
 def test_one_table_of_input_limits_for_the_python_checks_and_the_compiled_step(model):
     """input_bounds is the one table: at each FMU input's ends and just beyond them (and NaN) the Python checks
     (check_femur_pose, check_input_limits) refuse, naming the input, exactly where the compiled step's test does."""
-    from knee_fmu.state import U_NAMES, _inputs_accepted, check_femur_pose, input_bounds
+    from knee_fmu.solve.state import U_NAMES, _inputs_accepted, check_femur_pose, input_bounds
 
     lo, hi = input_bounds(model)
     c = KneeState().kernel_config(model)

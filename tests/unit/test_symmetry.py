@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from knee_fmu import TibiaLoad, solve_equilibrium
-from knee_fmu.ligaments import FEMUR, PATELLA, TIBIA
+from knee_fmu.mechanics.kinematics import FEMUR, PATELLA, TIBIA
 
 
 def mirror_model(model):

@@ -7,12 +7,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from knee_fmu import contact, load_model
-from knee_fmu.equilibrium import check_jacobian, element_results, potential_energies, residual, residual_and_jacobian, solve_equilibrium
+from knee_fmu import load_model
 from knee_fmu.mechanics import assembly
 from knee_fmu.mechanics.contact import active_faces, active_surface_faces, contact_faces, surface_face
 from knee_fmu.mechanics.data import make_data
-from knee_fmu.model import ModelValidationError, default_model_path, pack, surface_cells, surface_nodes
+from knee_fmu.model.loader import ModelValidationError, default_model_path, pack, surface_cells, surface_nodes
+from knee_fmu.solve import elements as contact
+from knee_fmu.solve.equilibrium import check_jacobian, element_results, potential_energies, residual, residual_and_jacobian, solve_equilibrium
 
 MODELS = default_model_path().parent
 SURFACE_MODEL = MODELS / "surface_knee.toml"
@@ -196,8 +197,8 @@ def test_tibia_surface_defaults_to_planes(tmp_path):
 
 
 def test_opensim_export_refuses_a_surface_model(surface_model, tmp_path):
-    from knee_fmu.errors import KneeFmuError
-    from knee_fmu.opensim_export import export_osim
+    from knee_fmu.core.errors import KneeFmuError
+    from knee_fmu.interop.opensim_export import export_osim
 
     with pytest.raises(KneeFmuError, match="tibia_surface.kind = 'height_field'.*plateau planes only"):
         export_osim(surface_model, tmp_path / "knee.osim")

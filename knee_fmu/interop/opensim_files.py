@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import KneeFmuError
+from ..core.errors import KneeFmuError
 
 
 class OpenSimFileError(KneeFmuError, ValueError):

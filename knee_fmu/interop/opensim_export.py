@@ -1,7 +1,7 @@
 """Export the knee as an OpenSim 4.x model (.osim plus contact-mesh files) that runs as exported (docs/opensim_export.md).
 
-The exporter has no physics of its own: every number comes from the :class:`~knee_fmu.model.KneeModel` arrays and
-:func:`~knee_fmu.equilibrium.solve_equilibrium`. It needs the optional ``opensim`` package
+The exporter has no physics of its own: every number comes from the :class:`~knee_fmu.model.loader.KneeModel` arrays and
+:func:`~knee_fmu.solve.equilibrium.solve_equilibrium`. It needs the optional ``opensim`` package
 (``pip install knee_fmu[opensim]``).
 
 What is written (names as OpenSim-JAM where JAM has one); the model is named after the model file's stem:
@@ -46,7 +46,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import KneeFmuError
+from ..core.errors import KneeFmuError
 
 TF_COORDINATES = ("knee_flex_r", "knee_add_r", "knee_rot_r", "knee_tx_r", "knee_ty_r", "knee_tz_r")
 PF_COORDINATE = "pf_ty_r"
@@ -147,7 +147,7 @@ def closed_shell(vertices, faces, into_bone, depth=SHELL_DEPTH):
 
 def rim_profile_height(u, geom):
     """Rim height h (m) above its plane at u (m, array) beyond the inner edge: mechanics.meniscus.rim_profile, vectorised."""
-    from .mechanics.meniscus import MEN_HEIGHT, MEN_SLOPE, MEN_WIDTH
+    from ..mechanics.meniscus import MEN_HEIGHT, MEN_SLOPE, MEN_WIDTH
 
     w, s, hmax = geom[MEN_WIDTH], geom[MEN_SLOPE], geom[MEN_HEIGHT]
     length = hmax / s - w
@@ -163,7 +163,7 @@ def rim_mesh(model, ci, flexion, n_around=RIM_AROUND, depth=RIM_DEPTH, margin=RI
     elliptic radial distance u beyond the inner edge, centre moved with flexion), from the inner edge (u = 0) to the flat
     top plus ``margin`` m; the bottom lies ``depth`` m below the plane, so that a compressing face's nearest surface
     point is the top (Simbody's elastic foundation pushes along the nearest point)."""
-    from .mechanics.meniscus import MEN_CX, MEN_CZ, MEN_DCX, MEN_DCZ, MEN_HEIGHT, MEN_KAPPA, MEN_RIN, MEN_SLOPE, MEN_WIDTH
+    from ..mechanics.meniscus import MEN_CX, MEN_CZ, MEN_DCX, MEN_DCZ, MEN_HEIGHT, MEN_KAPPA, MEN_RIN, MEN_SLOPE, MEN_WIDTH
 
     g = np.asarray(model.meniscus_geometry[ci], float)
     w, slope, hmax = g[MEN_WIDTH], g[MEN_SLOPE], g[MEN_HEIGHT]
@@ -301,7 +301,7 @@ def model_name(model):
 
 def default_solution(model, flexion=DEFAULT_FLEXION):
     """The unloaded equilibrium at ``flexion`` (rad) with the vastii at their tone, to tight tolerances: the default state."""
-    from .equilibrium import solve_equilibrium
+    from ..solve.equilibrium import solve_equilibrium
 
     return solve_equilibrium(model, float(flexion), model.quadriceps_tone, tolerance=EQUILIBRIUM_TOLERANCE[0],
                              moment_tolerance=EQUILIBRIUM_TOLERANCE[1])
@@ -336,7 +336,7 @@ def _add_rim(osim, m, model, ci, side, femur_mesh, tibia, mesh_dir, flexion):
     CoordinateCouplerConstraint), the rim mesh on it (``rim_<side>.obj``, :func:`rim_mesh` at flexion 0 in its frame)
     and an ElasticFoundationForce ``meniscus_<side>`` between it and the compartment's femoral mesh (OpenSim's nearest
     equivalent of the rim law; the file's parameters from :func:`rim_springs_on_femur`, docs/opensim_export.md)."""
-    from .mechanics.meniscus import MEN_DCX, MEN_DCZ, MEN_K
+    from ..mechanics.meniscus import MEN_DCX, MEN_DCZ, MEN_K
 
     zero = osim.Vec3(0.0)
     g = model.meniscus_geometry[ci]
@@ -398,7 +398,7 @@ def build_opensim_model(model, mesh_dir, flexion=DEFAULT_FLEXION, damping=True):
     mesh_dir.mkdir(parents=True, exist_ok=True)
     m = osim.Model()
     m.setName(model_name(model))
-    m.set_credits("Exported by knee_fmu.opensim_export from " + str(model.source))
+    m.set_credits("Exported by knee_fmu.interop.opensim_export from " + str(model.source))
     m.setGravity(osim.Vec3(0.0))   # ground is the femur frame, not the lab; the project's mechanics have no gravity
     ground = m.getGround()
 
@@ -525,7 +525,7 @@ def rim_stiffness(model, ci):
     law pushes k A d sqrt(1 + s^2) along the same normal on the straight wedge, d = delta sqrt(1 + s^2) the compression
     along the plane's normal: the two agree there with k' = k (1 + s^2) (on the flat top k' is 1 + s^2 too stiff, and
     the law's weight over the inner edge's first ``transition`` is not represented)."""
-    from .mechanics.meniscus import MEN_K, MEN_SLOPE
+    from ..mechanics.meniscus import MEN_K, MEN_SLOPE
 
     g = model.meniscus_geometry[ci]
     return float(g[MEN_K]) * (1.0 + float(g[MEN_SLOPE]) ** 2)

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .constants import COMPARTMENTS
+from ..core.constants import COMPARTMENTS
 
 
 @dataclass(frozen=True)

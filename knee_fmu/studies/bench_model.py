@@ -7,9 +7,9 @@ import time
 
 import numpy as np
 
-from .equilibrium import residual_and_jacobian, solve_equilibrium
-from .errors import InputError
-from .protocols import run_battery, stiffness_simulation
+from ..core.errors import InputError
+from ..solve.equilibrium import residual_and_jacobian, solve_equilibrium
+from ..solve.protocols import run_battery, stiffness_simulation
 
 
 def _median(fn, repeat):
@@ -34,8 +34,8 @@ def _sweep(n_steps):
 
 def compiled_sweep(model, n_steps=300):
     """The warm solves of the FMU's step sequence over the sweep: (start q (7,), vastii force N, tol N, mtol N.m,
-    max_iter) per step, each start the FMU state's predictor (knee_fmu.state.KneeState) after the step before."""
-    from .state import KneeState
+    max_iter) per step, each start the FMU state's predictor (knee_fmu.solve.state.KneeState) after the step before."""
+    from ..solve.state import KneeState
 
     state, out = KneeState(), []
     for k, (flexion, quad) in enumerate(_sweep(n_steps)):
@@ -51,10 +51,10 @@ def compiled_sweep(model, n_steps=300):
 
 def compiled_solve_times(model, n_steps=300, passes=3):
     """Seconds per call of the compiled Newton (mechanics.newton.newton) over :func:`compiled_sweep`, every pass."""
-    from .equilibrium import MOMENT_WEIGHT, STEP_LIMIT
-    from .mechanics.data import make_data
-    from .mechanics.newton import newton
-    from .model import pack
+    from ..mechanics.data import make_data
+    from ..mechanics.newton import newton
+    from ..model.loader import pack
+    from ..solve.equilibrium import MOMENT_WEIGHT, STEP_LIMIT
 
     m, zero, solves = pack(model), np.zeros(3), compiled_sweep(model, n_steps)
     d = make_data(m)
@@ -112,7 +112,7 @@ def run_benchmarks(model, repeat=20, battery_repeat=3, include_fmu=True, fmu_pat
         out[name] = run()
     out["mesh_faces"] = model.n_faces
     if include_fmu:
-        from .fmu.bench_fmu import bench_fmu
+        from ..fmu.bench_fmu import bench_fmu
 
         say("FMU: doStep, get/set state, layers and start-up in fresh processes (the longest part, about a minute)")
         out.update(bench_fmu(fmu_path, n_steps=max(300, 15 * repeat)))

@@ -1,12 +1,12 @@
 """Command line: ``knee-fmu validate | bench | solve`` and the studies (thin adapter over the Python API).
 
-Purposeful errors (:class:`~knee_fmu.errors.KneeFmuError` and its subclasses, a model file the
+Purposeful errors (:class:`~knee_fmu.core.errors.KneeFmuError` and its subclasses, a model file the
 loader refuses, a missing file, a solve that does not converge) print ``knee-fmu: error: <message>``
 and exit with status 2, without a traceback. Options are checked, in the units the user typed, and
 output folders are checked to be writable before any work starts. Nothing is written outside the
 folders and files named on the command line. ``validate`` (and the studies) write into a temporary folder
 beside ``--out`` that replaces it only on success, and refuse an ``--out`` holding another run's results
-unless ``--overwrite`` (:mod:`knee_fmu.outdir`). The first command of an install says when the kernels compile.
+unless ``--overwrite`` (:mod:`knee_fmu.cli.outdir`). The first command of an install says when the kernels compile.
 The mechanics are imported by the commands that use
 them, so ``--help`` does not compile anything.
 """
@@ -22,11 +22,11 @@ from pathlib import Path
 
 import numpy as np
 
-from .cli_common import check_in_file, check_out_dir, check_out_file, check_staged_out_dir, int_at_least, run_command, user_errors  # noqa: F401
-from .constants import __version__
-from .errors import InputError
+from ..core.constants import __version__
+from ..core.errors import InputError
+from .common import check_in_file, check_out_dir, check_out_file, check_staged_out_dir, int_at_least, run_command, user_errors  # noqa: F401
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]   # the checkout holding knee_fmu/ (dist/ of a source checkout)
 RAD_COORDINATES = ("flexion", "adduction", "internal_rotation")      # printed in deg; the others in mm
 
 
@@ -81,8 +81,8 @@ def kernel_stage(models, label="knee-fmu"):
     """
     import threading
 
-    from .equilibrium import solve_equilibrium
-    from .jit import kernels_cached
+    from ..core.jit import kernels_cached
+    from ..solve.equilibrium import solve_equilibrium
 
     said = threading.Event()
 
@@ -112,10 +112,10 @@ def kernel_stage(models, label="knee-fmu"):
 
 
 def cmd_validate(args):
-    from .model import check_battery_range, load_model
+    from ..model.loader import check_battery_range, load_model
+    from ..report.validation import stiffness_time, summary_lines, write_validation
+    from ..solve.protocols import run_battery
     from .outdir import check_out, staged
-    from .protocols import run_battery
-    from .report import stiffness_time, summary_lines, write_validation
 
     check_in_file(args.model, "--model", "model TOML")
     check_in_file(args.femur_surface, "--femur-surface", "STL file")
@@ -174,8 +174,8 @@ def _bench_fmu_path(args):
 
 
 def cmd_bench(args):
-    from .bench import explain_negative, run_benchmarks
-    from .model import load_model
+    from ..model.loader import load_model
+    from ..studies.bench_model import explain_negative, run_benchmarks
 
     check_in_file(args.model, "--model", "model TOML")
     fmu_path = _bench_fmu_path(args)
@@ -251,8 +251,8 @@ def check_solve_options(model, args):
 
 
 def cmd_solve(args):
-    from .equilibrium import TibiaLoad, solve_equilibrium
-    from .model import load_model
+    from ..model.loader import load_model
+    from ..solve.equilibrium import TibiaLoad, solve_equilibrium
 
     check_in_file(args.model, "--model", "model TOML")
     model = load_model(args.model)
@@ -264,8 +264,8 @@ def cmd_solve(args):
 
 
 def cmd_export_osim(args):
-    from .model import load_model
-    from .opensim_export import export_osim, import_opensim, output_files
+    from ..interop.opensim_export import export_osim, import_opensim, output_files
+    from ..model.loader import load_model
 
     import_opensim().Logger.removeFileSink()   # OpenSim would otherwise leave opensim.log in the working directory
     model = load_model(args.model, femur_surface=args.femur_surface)
@@ -319,7 +319,7 @@ def build_parser():
                    help="locked knee flexion of the default state, deg (default 0; the rims are placed for it)")
     x.add_argument("--overwrite", action="store_true", help="replace existing output files (refused otherwise)")
     x.set_defaults(func=cmd_export_osim)
-    from .studies.cli import add_study_commands
+    from .studies import add_study_commands
 
     add_study_commands(sub)
     return p

@@ -46,6 +46,12 @@ import numpy as np
 from numba.core import types as _nb_types
 from numba.experimental import structref as _structref
 
+from ..core.errors import InputError
+from ..core.jit import njit
+from ..mechanics import newton as _newton_kernel
+from ..mechanics.assembly import CON_PEAK, LIG_STRAIN
+from ..mechanics.data import make_data
+from ..model.loader import pack
 from .equilibrium import (
     MOMENT_WEIGHT,
     NO_LOAD,
@@ -59,12 +65,6 @@ from .equilibrium import (
     solve_equilibrium,  # noqa: F401  (the API solve, re-exported for callers of this module)
     validate_inputs,
 )
-from .errors import InputError
-from .jit import njit
-from .mechanics import newton as _newton_kernel
-from .mechanics.assembly import CON_PEAK, LIG_STRAIN
-from .mechanics.data import make_data
-from .model import pack
 from .outputs import fill_outputs, output_layout
 
 __all__ = ["INPUT_LIMITS", "LOADED_FLEXION_MAX", "accepted_flexion_range",

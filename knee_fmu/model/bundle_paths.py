@@ -1,6 +1,6 @@
-"""Bundle path lengths and wrap clearances of a packed model: the pieces :func:`knee_fmu.model.load_model` needs to
-set slack lengths and check wrap spheres, below both :mod:`knee_fmu.model` and the :mod:`knee_fmu.ligaments` API
-(they take the packed model ``m``, so nothing here imports :mod:`knee_fmu.model`). Lengths in m, coordinates q as
+"""Bundle path lengths and wrap clearances of a packed model: the pieces :func:`knee_fmu.model.loader.load_model` needs to
+set slack lengths and check wrap spheres, below both :mod:`knee_fmu.model.loader` and the :mod:`knee_fmu.solve.elements` API
+(they take the packed model ``m``, so nothing here imports :mod:`knee_fmu.model.loader`). Lengths in m, coordinates q as
 :mod:`knee_fmu.mechanics.kinematics` (rad, m).
 """
 
@@ -8,9 +8,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from .mechanics import assembly as _asm
-from .mechanics import kinematics as _kin
-from .mechanics import ligaments as _lig
+from ..mechanics import assembly as _asm
+from ..mechanics import kinematics as _kin
+from ..mechanics import ligaments as _lig
 
 
 def reference_pose(model):

@@ -11,6 +11,8 @@ imports no numba: ``import knee_fmu.gait`` uses it without paying numba's import
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 
@@ -65,3 +67,15 @@ def mat3_mul(a, b):
             a[3] * b[2] + a[4] * b[5] + a[5] * b[8],
             a[6] * b[0] + a[7] * b[3] + a[8] * b[6], a[6] * b[1] + a[7] * b[4] + a[8] * b[7],
             a[6] * b[2] + a[7] * b[5] + a[8] * b[8])
+
+
+def zxy_matrix(z, x, y):
+    """Rz(z) Rx(x) Ry(y) (3,3) for real scalar angles (rad): :func:`zxy_from_trig` on math scalars, an order of
+    magnitude faster than the broadcasting :func:`rotation_zxy` per call."""
+    return np.array(zxy_from_trig(math.cos(z), math.sin(z), math.cos(x), math.sin(x), math.cos(y), math.sin(y))).reshape(3, 3)
+
+
+def tibia_rotation(q):
+    """R_FT (3,3) of real knee coordinates q (flexion, adduction, internal_rotation first, rad):
+    Rz(-flexion) Rx(adduction) Ry(internal_rotation)."""
+    return zxy_matrix(-float(q[0]), float(q[1]), float(q[2]))

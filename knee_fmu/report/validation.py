@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import literature as lit
+from ..core import literature as lit
 from .constraints import constraint_checks
 
 #: how the report names a model's tibial contact (tibia_surface.kind) and menisci (meniscus.kind)
@@ -56,7 +56,7 @@ def markdown_table(rows):
 
 
 def constraint_table(checks):
-    """Markdown table of the physiological constraints (knee_fmu.constraints.constraint_checks)."""
+    """Markdown table of the physiological constraints (knee_fmu.report.constraints.constraint_checks)."""
     lines = ["| constraint | model | limit | pass | where |", "|---|---|---|---|---|"]
     for c in checks:
         lines.append(f"| {c['name']} | {c['value']:.3g} {c['unit']} | {c['limit']} {c['unit']} | "
@@ -67,7 +67,7 @@ def constraint_table(checks):
 def passive_profile(model, battery, step_deg=10.0):
     """Passive flexion every ``step_deg``: rotations (deg), per compartment force (BW), area (mm2),
     mean and peak pressure (MPa) and centre of pressure AP position (mm, tibia frame). List of dicts."""
-    from .protocols import GRAVITY
+    from ..solve.protocols import GRAVITY
 
     bw = model.body_mass * GRAVITY
     rows = []
@@ -111,7 +111,7 @@ def stiffness_time(model, repeat=5, flexion_deg=30.0):
     import statistics
     import time
 
-    from .protocols import stiffness_simulation
+    from ..solve.protocols import stiffness_simulation
 
     times = []
     for _ in range(repeat):

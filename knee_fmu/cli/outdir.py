@@ -22,7 +22,7 @@ import os
 import shutil
 from pathlib import Path
 
-from .errors import InputError
+from ..core.errors import InputError
 
 MARKER = ".knee-fmu-run.json"
 
@@ -42,7 +42,7 @@ def read_marker(path) -> dict | None:
 
 def write_marker(path, command: str, key: dict):
     """Write the marker naming ``command`` and its run ``key`` into folder ``path``."""
-    from .constants import __version__
+    from ..core.constants import __version__
 
     doc = {"command": command, "key": _json_key(key), "knee_fmu_version": __version__}
     (Path(path) / MARKER).write_text(json.dumps(doc, indent=1, sort_keys=True) + "\n")

@@ -11,8 +11,8 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from .execution import SCHEDULER_ENV, StudyError, plan_execution
-from .sobol import DEFAULT_BASE_N
+from ..studies.execution import SCHEDULER_ENV, StudyError, plan_execution
+from ..studies.sobol import DEFAULT_BASE_N
 
 
 def _csv(value):
@@ -32,15 +32,15 @@ def _add_execution(p):
 
 
 def _model(args):
-    from .. import load_model
-    from ..cli_common import check_in_file
+    from ..model.loader import load_model
+    from .common import check_in_file
 
     check_in_file(args.model, "--model", "model TOML")
     return load_model(args.model)
 
 
 def _check_out(args):
-    from ..cli_common import check_staged_out_dir
+    from .common import check_staged_out_dir
 
     check_staged_out_dir(args.out, "--out")
 
@@ -55,8 +55,8 @@ LEGACY_FILES = {"sensitivity mc": ("mc_samples.jsonl", "mc.json"), "sensitivity 
 
 
 def _out_mode(args, command, key):
-    """Check --out before any work (knee_fmu.outdir.check_out): "new", "same" (this run's own results) or "replace"."""
-    from ..outdir import check_out
+    """Check --out before any work (knee_fmu.cli.outdir.check_out): "new", "same" (this run's own results) or "replace"."""
+    from .outdir import check_out
 
     _check_out(args)
     return check_out(args.out, command, key, overwrite=args.overwrite, legacy_files=LEGACY_FILES[command])
@@ -65,7 +65,7 @@ def _out_mode(args, command, key):
 def _study_folder(args, command, key, mode):
     """Where a resumable study writes: --out itself for a new folder or its own run (its sample store resumes), else a
     temporary folder that replaces --out when the study finishes (the old results are kept until then)."""
-    from ..outdir import in_place, staged
+    from .outdir import in_place, staged
 
     return staged(args.out, command, key) if mode == "replace" else in_place(args.out, command, key)
 
@@ -95,7 +95,7 @@ def _warn(doc):
 
 
 def cmd_mc(args):
-    from .montecarlo import run_monte_carlo
+    from ..studies.montecarlo import run_monte_carlo
 
     plan = plan_execution(args.scheduler, args.workers)
     model = _model(args)
@@ -120,7 +120,7 @@ def cmd_mc(args):
 
 
 def cmd_sobol(args):
-    from .sobol import run_sobol
+    from ..studies.sobol import run_sobol
 
     plan = plan_execution(args.scheduler, args.workers)
     model = _model(args)
@@ -154,8 +154,8 @@ def _interrupted(args, mode, store):
 def _study_inputs(model, args):
     """Checks of a study's inputs that need the model, before --out is touched: the battery's flexion range, the
     parameter and outcome names."""
-    from ..model import check_battery_range
-    from .parameters import check_parameters
+    from ..model.loader import check_battery_range
+    from ..studies.parameters import check_parameters
 
     check_battery_range(model)
     names = getattr(args, "parameters", None)
@@ -182,10 +182,10 @@ def _row_weights(items):
 
 
 def cmd_calibrate(args):
-    from ..cli_common import check_out_file
-    from ..constants import PATELLAR_TENDON
-    from ..outdir import staged
-    from .calibration import Variables, run_calibration
+    from ..core.constants import PATELLAR_TENDON
+    from ..studies.calibration import Variables, run_calibration
+    from .common import check_out_file
+    from .outdir import staged
 
     plan = plan_execution(args.scheduler, args.workers)
     _positive(args.gait_rotation_limit, "--gait-rotation-limit")
@@ -313,10 +313,10 @@ def add_study_commands(subparsers):
 
 
 def main(argv=None):
-    """Stand-alone entry (``python -m knee_fmu.studies.cli``); ``knee-fmu`` adds the same commands."""
+    """Stand-alone entry (``python -m knee_fmu.cli.studies``); ``knee-fmu`` adds the same commands."""
     import argparse
 
-    from ..cli_common import run_command
+    from .common import run_command
 
     p = argparse.ArgumentParser(prog="knee-fmu", description="knee_fmu sensitivity and calibration studies")
     add_study_commands(p.add_subparsers(dest="command", required=True))

@@ -18,15 +18,14 @@ from typing import NamedTuple
 
 import numpy as np
 
-from . import contact, extensor
-from .constants import COORDINATES
-from .kinematics import FREE, N_COORD, tibia_rotation
-from .ligaments import bundle_lengths
-from .mechanics import assembly, newton
-from .mechanics.assembly import LIG_LENGTH, LIG_STRAIN, LIG_TENSION, MISC_FORCE, MISC_MOMENT
-from .mechanics.data import make_data
-from .mechanics.kinematics import TIBIA
-from .model import pack
+from ..core.constants import COORDINATES
+from ..core.rotations import tibia_rotation
+from ..mechanics import assembly, newton
+from ..mechanics.assembly import LIG_LENGTH, LIG_STRAIN, LIG_TENSION, MISC_FORCE, MISC_MOMENT
+from ..mechanics.data import make_data
+from ..mechanics.kinematics import TIBIA
+from ..model.loader import pack
+from .elements import FREE, N_COORD, bundle_lengths, compartments, extensor_moment_arm, patellar_tendon_indices
 
 ROTATIONAL = np.array([True, True, False, False, False, False])   # over FREE: adduction, internal_rotation
 MAX_STEP_ROT = 0.05      # rad per Newton step
@@ -179,7 +178,7 @@ class EquilibriumResult:
     ligament_length: np.ndarray     # (18,) m
     ligament_strain: np.ndarray     # (18,)
     ligament_force: np.ndarray      # (18,) N
-    contact: dict                   # 'medial'/'lateral' -> contact.CompartmentContact
+    contact: dict                   # 'medial'/'lateral' -> elements.CompartmentContact
     patellar_tendon_force: float    # N, sum of the three bundles
     flexion_moment: float           # N.m, generalized force of the knee structures on flexion
     extensor_moment_arm: float      # m
@@ -226,7 +225,7 @@ def _initial_guess(model, flexion):
     grid = np.linspace(lo, hi, 281)
     qs = np.tile(q, (len(grid), 1))
     qs[:, 6] = grid
-    pt = extensor.patellar_tendon_indices(model)
+    pt = patellar_tendon_indices(model)
     length = bundle_lengths(model, qs)
     strain = (length[:, pt] / model.ligament_slack_length[pt] - 1.0).max(axis=1)
     q[6] = grid[int(np.argmin(np.abs(strain - 0.01)))]
@@ -411,7 +410,7 @@ def _result(model, q, quadriceps_force, load, iterations, r, record=None, status
                             quadriceps_force, load)
     R = tibia_rotation(q)
     force_F, moment_F = misc[MISC_FORCE:MISC_FORCE + 3], misc[MISC_MOMENT:MISC_MOMENT + 3]   # knee structures on the tibia, femur frame
-    pt = extensor.patellar_tendon_indices(model)
+    pt = patellar_tendon_indices(model)
     acl = model.ligament_index("pACL")
     r_acl = model.lig_insertion[acl] if model.lig_insertion_body[acl] == TIBIA else model.lig_origin[acl]
     return EquilibriumResult(
@@ -419,10 +418,10 @@ def _result(model, q, quadriceps_force, load, iterations, r, record=None, status
         residual=float(np.abs(r).max()),
         ligament_length=lig[:, LIG_LENGTH].copy(), ligament_strain=lig[:, LIG_STRAIN].copy(),
         ligament_force=lig[:, LIG_TENSION].copy(),
-        contact=contact.compartments(con),
+        contact=compartments(con),
         patellar_tendon_force=float(lig[pt, LIG_TENSION].sum()),
         flexion_moment=float(-moment_F[2]),          # generalized force on flexion (rotation about -z)
-        extensor_moment_arm=extensor.extensor_moment_arm(model, lig, misc),
+        extensor_moment_arm=extensor_moment_arm(model, lig, misc),
         reaction_force=R.T @ force_F, reaction_moment=R.T @ moment_F,
         acl_tibial_attachment=model.knee_centre + q[3:6] + R @ r_acl,
         ligament_names=model.ligament_names, status=Status(status), message=MESSAGES[Status(status)],

@@ -6,7 +6,7 @@ its own shade and line style, so 18 bundles stay distinguishable on one axis or 
 
 from __future__ import annotations
 
-from .constants import LIGAMENT_NAMES
+from ..core.constants import LIGAMENT_NAMES
 
 #: ligament groups, in panel order: (title, bundles)
 BUNDLE_GROUPS = (

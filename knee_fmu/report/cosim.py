@@ -13,11 +13,11 @@ from pathlib import Path
 
 import numpy as np
 
-from . import literature as lit
-from .constants import body_weight
-from .cosim.results import CosimResult, write_csv
-from .errors import KneeFmuError
-from .opensim_files import write_table
+from ..core import literature as lit
+from ..core.constants import body_weight
+from ..core.errors import KneeFmuError
+from ..cosim.results import CosimResult, write_csv
+from ..interop.opensim_files import write_table
 
 #: OpenSim-JAM tibiofemoral coordinate -> (recorded column suffix, FMU, degrees): knee_kinematics.mot
 JAM_COORDINATES = (
@@ -154,7 +154,7 @@ TRIAL_CONVENTIONS = ("trial columns knee_add_r, knee_rot_r in deg (inDegrees=yes
 
 def normative_trial_window():
     """(heel strike in the source trial, cycle duration) in s of the bundled normative cycle (models/normative_gait.toml)."""
-    from .gait.cycle_toml import default_cycle_path, tomllib
+    from ..gait.cycle_toml import default_cycle_path, tomllib
 
     cyc = tomllib.loads(default_cycle_path().read_text())["cycle"]
     return float(cyc["heel_strike_time_in_trial"]), float(cyc["duration"])
@@ -172,14 +172,14 @@ def compare_trial_kinematics(result: CosimResult, ik_path, heel_strike: float, d
     reason (``status`` 'skipped'), never an error: this is a comparison, not a calibration target.
     user_trial: the trial is the user's (the summary's wording is then generic).
     """
-    from .opensim_files import OpenSimFileError
+    from ..interop.opensim_files import OpenSimFileError
 
     if ik_path is None:
         return {"status": "skipped", "reason": "no trial IK file given (gait_cycle.py --trial-ik PATH)"}
     path = Path(ik_path)
     if not path.is_file():
         return {"status": "skipped", "reason": f"trial IK file {path} not found", "file": str(path)}
-    from .gait.opensim import read_mot
+    from ..gait.opensim import read_mot
 
     try:
         ik = read_mot(path)
@@ -198,7 +198,7 @@ def compare_trial_kinematics(result: CosimResult, ik_path, heel_strike: float, d
     out = {"status": "compared", "file": str(path), "heel_strike_s": heel_strike, "duration_s": duration,
            "stance_samples": int(np.count_nonzero(st)), "conventions": TRIAL_CONVENTIONS, "coordinates": {}, "missing": [],
            "user_trial": bool(user_trial)}
-    from .gait.opensim import GaitDataError, knee_flexion_source
+    from ..gait.opensim import GaitDataError, knee_flexion_source
 
     try:
         fl = flexion if flexion is not None else knee_flexion_source(ik)
@@ -232,7 +232,7 @@ def compare_trial_kinematics(result: CosimResult, ik_path, heel_strike: float, d
 def trial_kinematics_figure(result: CosimResult, comparison: dict, gait="Gait", knee="Knee"):
     """trial_kinematics.png: the knee FMU's secondary coordinates beside the trial's own (IK file) over the cycle,
     stance RMS differences in the titles; knee flexion (gait FMU vs trial) as the alignment check."""
-    from .gait.opensim import read_mot
+    from ..gait.opensim import read_mot
     from .plotting import LEGEND_FONTSIZE, panel_grid, pyplot
 
     plt = pyplot()
@@ -392,12 +392,12 @@ def gait_figures(result: CosimResult, body_mass: float, gait="Gait", knee="Knee"
     """Figures of a completed gait run, name -> matplotlib Figure (caller saves and closes).
 
     contact_bw.png: medial/lateral/total tibiofemoral contact (BW) with the instrumented-implant
-    stance-peak band and swing value (:data:`knee_fmu.literature.GAIT_CONTACT_LITERATURE`);
+    stance-peak band and swing value (:data:`knee_fmu.core.literature.GAIT_CONTACT_LITERATURE`);
     ligament_forces.png: bundle forces (N), one panel per ligament; secondary_kinematics.png:
     rotations (deg) and translations (mm) on separate axes; quadriceps_force.png: force (N) and
     unbalanced flexor moment (N.m) on separate axes. Toe-off is marked on every panel.
     """
-    from . import literature as lit
+    from ..core import literature as lit
     from .plotting import COMPARTMENT_COLORS, LEGEND_FONTSIZE, LITERATURE_COLOR, bundle_style, grouped, panel_grid, pyplot
 
     plt = pyplot()
@@ -628,7 +628,7 @@ def _summary_md(s: dict) -> str:
               *_swing_flag_rows(s, f),
               "", "Numbers are reported side by side, not tuned to the literature. Cadaver figures: "
               f"{lit.CADAVER_CONTACT['source']}; whole-knee area halved per compartment (an equal split). " + _meniscus_note(s)
-              + " Targets: the project's gait targets (knee_fmu.literature.GAIT_TARGETS), not literature values.", "",
+              + " Targets: the project's gait targets (knee_fmu.core.literature.GAIT_TARGETS), not literature values.", "",
               *_measured_md(s.get("measured_contact"), f),
               *_trial_md(s.get("kinematics_vs_trial"), f),
               "| run | value |", "|---|---|",

@@ -115,7 +115,7 @@ def kernels_cached() -> bool:
         return True                     # plain Python: nothing to compile
     if not cache_enabled():
         return False
-    package = Path(__file__).resolve().parent
+    package = Path(__file__).resolve().parents[1]   # the knee_fmu package folder (this is knee_fmu/core/jit.py)
     folder = package_cache_dir(package, package.name)
     seed = package.parent / SEED_FOLDER / folder.name
     return any(folder.glob("*.nbi")) or (_flag("KNEE_FMU_CACHE_SEED") and any(seed.glob("*.nbi")))
@@ -223,11 +223,11 @@ def njit(*args, **kwargs):
     signatures are compiled (or loaded from the cache) at decoration time, as numba does.
     """
     if "cache" in kwargs:
-        raise TypeError(f"knee_fmu.jit.njit decides caching itself; got cache={kwargs['cache']!r}")
+        raise TypeError(f"knee_fmu.core.jit.njit decides caching itself; got cache={kwargs['cache']!r}")
     if len(args) == 1 and not kwargs and callable(args[0]) and not hasattr(args[0], "return_type"):
         return _attach_cache(numba.njit(args[0]))
     if len(args) > 1:
-        raise TypeError(f"knee_fmu.jit.njit takes at most one positional argument (signature(s)); got {len(args)}")
+        raise TypeError(f"knee_fmu.core.jit.njit takes at most one positional argument (signature(s)); got {len(args)}")
     sigs = args[0] if args else None
     sigs = [] if sigs is None else list(sigs) if isinstance(sigs, (list, tuple)) else [sigs]
 

@@ -1,11 +1,11 @@
-"""The physiological constraints of a battery (knee_fmu.protocols.run_battery): enforced by the calibration
-(:mod:`knee_fmu.studies.calibration`) and tabled by the report (:mod:`knee_fmu.report`), below both."""
+"""The physiological constraints of a battery (knee_fmu.solve.protocols.run_battery): enforced by the calibration
+(:mod:`knee_fmu.studies.calibration`) and tabled by the report (:mod:`knee_fmu.report.validation`), below both."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from .constants import GRAVITY
+from ..core.constants import GRAVITY
 
 STRAIN_LIMIT = 0.10                    # every bundle, every battery case (seed ref. [66])
 MIN_COMPARTMENT_BW = 0.05              # both compartments, every passive flexion angle

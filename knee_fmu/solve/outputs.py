@@ -13,11 +13,10 @@ import math
 
 import numpy as np
 
-from .constants import COMPARTMENTS, GRAVITY
-from .extensor import patellar_tendon_indices
-from .jit import njit
-from .kinematics import tibia_rotation, zxy_matrix
-from .mechanics.assembly import (
+from ..core.constants import COMPARTMENTS, GRAVITY
+from ..core.jit import njit
+from ..core.rotations import euler_zxy, tibia_rotation, zxy_matrix
+from ..mechanics.assembly import (
     CON_AREA,
     CON_COP_X,
     CON_FORCE,
@@ -32,8 +31,8 @@ from .mechanics.assembly import (
     MISC_MOMENT,
     MISC_QUAD_ARM,
 )
-from .mechanics.kinematics import zxy as _zxy_from_trig  # one dispatcher per function: a second would share its cache file
-from .rotations import euler_zxy
+from ..mechanics.kinematics import zxy as _zxy_from_trig  # one dispatcher per function: a second would share its cache file
+from .elements import patellar_tendon_indices
 
 __all__ = ["fill_outputs", "fmu_outputs", "output_layout", "output_names", "tibia_pose_in_ground"]
 
@@ -74,7 +73,7 @@ def output_layout(model):
 
 @njit
 def _zxy(z, x, y, R):
-    """R (3, 3) = Rz(z) Rx(x) Ry(y) (rad), the expansion of :func:`~knee_fmu.rotations.zxy_from_trig`."""
+    """R (3, 3) = Rz(z) Rx(x) Ry(y) (rad), the expansion of :func:`~knee_fmu.core.rotations.zxy_from_trig`."""
     m = _zxy_from_trig(math.cos(z), math.sin(z), math.cos(x), math.sin(x), math.cos(y), math.sin(y))
     for i in range(3):
         for j in range(3):
@@ -156,8 +155,8 @@ def fill_outputs(out, dest, q, r, lig, con, misc, knee_centre, body_weight, pt, 
 def fmu_outputs(model, result, femur_position=(0.0, 0.0, 0.0), femur_rotation_zxy=(0.0, 0.0, 0.0)):
     """Every output of the KneeModel.fmu contract, SI units, as a dict name -> value.
 
-    ``result``: an :class:`~knee_fmu.equilibrium.EquilibriumResult` (its element records) or a
-    :class:`~knee_fmu.equilibrium.Solution`.
+    ``result``: an :class:`~knee_fmu.solve.equilibrium.EquilibriumResult` (its element records) or a
+    :class:`~knee_fmu.solve.equilibrium.Solution`.
     """
     sol = result.solution if hasattr(result, "solution") else result
     names = output_names(model)

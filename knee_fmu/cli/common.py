@@ -1,4 +1,4 @@
-"""What every ``knee-fmu`` command shares, below :mod:`knee_fmu.cli` and :mod:`knee_fmu.studies.cli`: option checks
+"""What every ``knee-fmu`` command shares, below :mod:`knee_fmu.cli.main` and :mod:`knee_fmu.cli.studies`: option checks
 (in the units the user typed, before any work) and running a command with purposeful errors as ``knee-fmu: error: ...``
 (exit status 2, no traceback)."""
 
@@ -9,7 +9,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from .errors import InputError, KneeFmuError
+from ..core.errors import InputError, KneeFmuError
 
 # ---------------------------------------------------------------------------
 # option checks shared by the commands
@@ -61,7 +61,7 @@ def check_out_dir(path, option="--out"):
 
 
 def check_staged_out_dir(path, option="--out"):
-    """:func:`check_out_dir` for a folder written through a temporary folder beside it (knee_fmu.outdir.staged): the
+    """:func:`check_out_dir` for a folder written through a temporary folder beside it (knee_fmu.cli.outdir.staged): the
     folder, and when it exists already, its parent too."""
     check_out_dir(path, option)
     if Path(path).is_dir():
@@ -90,8 +90,8 @@ def check_in_file(path, option, what="file"):
 
 def user_errors() -> tuple:
     """Exception types reported as ``knee-fmu: error: ...`` (exit status 2) instead of a traceback."""
-    from .equilibrium import EquilibriumError  # only imported once something failed
-    from .model import ModelValidationError
+    from ..model.loader import ModelValidationError
+    from ..solve.equilibrium import EquilibriumError  # only imported once something failed
 
     return (KneeFmuError, ModelValidationError, EquilibriumError, ValueError, OSError)
 

@@ -16,9 +16,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from . import geometry
-from .constants import BODIES, COMPARTMENTS, LIGAMENT_NAMES, PATELLAR_TENDON
-from .mechanics.meniscus import (
+from ..core.constants import BODIES, COMPARTMENTS, LIGAMENT_NAMES, PATELLAR_TENDON
+from ..mechanics.meniscus import (
     MEN_CX,
     MEN_CZ,
     MEN_DCX,
@@ -35,6 +34,7 @@ from .mechanics.meniscus import (
     N_MEN_GEOM,
     face_blocks,
 )
+from . import geometry
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -80,7 +80,7 @@ def shown(value) -> str:
 
 def default_model_path() -> Path:
     """Path of the bundled default model data file."""
-    here = Path(__file__).resolve().parent
+    here = Path(__file__).resolve().parents[1]   # the knee_fmu package folder
     for candidate in (here / "models" / "default_knee.toml", here.parent / "models" / "default_knee.toml"):
         if candidate.is_file():
             return candidate
@@ -408,7 +408,7 @@ def _load_height_field(path, gap, extend, face_centre_T, face_comp, problems):
         height[ci, :h.shape[0], :h.shape[1]] = h
         origin[ci] = x[0], z[0]
     # vertical depth h(x, z) - y of every face centre on the contact law's own surface; the shift makes its maximum = gap
-    from .mechanics.contact import surface_heights  # local import: compiled on first use
+    from ..mechanics.contact import surface_heights  # local import: compiled on first use
 
     hv = surface_heights(surface_cells(origin, spacing, height)[0], origin, spacing, np.asarray(face_comp, np.int64),
                          np.ascontiguousarray(face_centre_T[:, [0, 2]]))

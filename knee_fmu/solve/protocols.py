@@ -11,10 +11,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import literature as lit
-from .constants import COORDINATES, GRAVITY
+from ..core import literature as lit
+from ..core.constants import COORDINATES, GRAVITY
+from ..core.rotations import tibia_rotation
 from .equilibrium import EquilibriumError, TibiaLoad, extrapolated_start, solve_equilibrium
-from .kinematics import tibia_rotation
 
 LOAD_CASES = {
     # name: (load on the tibia, coordinate or measure, sign so that the reported value is positive when expected)
@@ -121,7 +121,7 @@ def run_battery(model, quadriceps_force=None, progress=None) -> Battery:
     """Passive flexion 0-100 deg and the six laxity cases at 0-90 deg; returns the report rows.
 
     Raises ModelValidationError when the model's flexion range does not cover 0-90 deg (model.check_battery_range)."""
-    from .model import check_battery_range
+    from ..model.loader import check_battery_range
 
     check_battery_range(model)
     passive = passive_flexion(model, quadriceps_force=quadriceps_force, progress=progress)

@@ -1,6 +1,6 @@
 """Benchmark of the Monte Carlo study: wall time of N samples, samples/s per core, 1 -> k workers.
 
-``python -m knee_fmu.studies.bench [--n 36] [--workers 1,2] [--json]``
+``python -m knee_fmu.cli.bench_montecarlo [--n 36] [--workers 1,2] [--json]``
 
 Each configuration runs the full study (nominal battery, N sample batteries, statistics; no plots)
 into a fresh temporary folder, so nothing is resumed. Worker start (spawned processes importing
@@ -16,14 +16,14 @@ import sys
 import tempfile
 import time
 
-from ..cli_common import int_at_least
-from .execution import available_cores, plan_execution
-from .montecarlo import run_monte_carlo
+from ..studies.execution import available_cores, plan_execution
+from ..studies.montecarlo import run_monte_carlo
+from .common import int_at_least
 
 
 def bench_montecarlo(n=36, seed=1, workers=(1, 2), include_serial=True, model=None):
     """Wall time of the n-sample Monte Carlo for each worker count; returns a dict."""
-    from .. import load_model
+    from ..model.loader import load_model
 
     model = model or load_model()
     configs = ([("serial", 1)] if include_serial else []) + [("processes", w) for w in workers]
@@ -44,7 +44,7 @@ def bench_montecarlo(n=36, seed=1, workers=(1, 2), include_serial=True, model=No
 
 
 def main(argv=None):
-    p = argparse.ArgumentParser(prog="python -m knee_fmu.studies.bench", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(prog="python -m knee_fmu.cli.bench_montecarlo", description=__doc__.splitlines()[0])
     p.add_argument("--n", type=int_at_least(2), default=36, help="Monte Carlo samples per configuration (>= 2, default 36)")
     p.add_argument("--seed", type=int_at_least(0), default=1, help="random seed (default 1)")
     p.add_argument("--workers", default="1,2", help="comma-separated worker counts (default 1,2)")
