@@ -31,10 +31,10 @@ def packed_wrap_clearance(m, lig_wrap, q):
     """Distance (m) of each end (origin, insertion) of each bundle of packed model m from its wrap sphere's surface,
     (n_lig, 2); negative inside the sphere, NaN for bundles that do not wrap (lig_wrap[b] < 0)."""
     lig_wrap = np.asarray(lig_wrap)
-    ps = _kin.pose(m, np.asarray(q, complex))
+    q = np.asarray(q, float)
+    R, p = _kin.tibia_pose(q, m.knee_centre)[:2]
+    pole, _, _, _, _, ct, st = _kin.patella_pose(m, float(q[6]))
     out = np.full((len(lig_wrap), 2), np.nan)
     for b in np.nonzero(lig_wrap >= 0)[0]:
-        w = lig_wrap[b]
-        out[b] = _lig.wrap_clearance(ps, m.lig_ob[b], tuple(m.lig_o[b] + 0j), m.lig_ib[b], tuple(m.lig_i[b] + 0j),
-                                     tuple(m.wrap_c[w] + 0j), float(m.wrap_r[w]))
+        out[b] = _lig.wrap_clearance(m, int(b), R, p, pole, ct, st)
     return out

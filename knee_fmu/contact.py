@@ -10,7 +10,6 @@ import numpy as np
 
 from .constants import COMPARTMENTS
 from .mechanics import contact as _con
-from .mechanics import kinematics as _kin
 from .mechanics.assembly import CON_AREA, CON_COP_X, CON_COP_Z, CON_FACES, CON_FORCE, CON_MENISCUS, CON_PEAK
 from .model import pack
 
@@ -44,19 +43,7 @@ def compartments(record):
 def face_depths(model, q):
     """Penetration depth (m) of every femoral face centre below its tibial surface (plateau plane, or the height field
     along its local normal; -inf over no data) at coordinates q (7,)."""
-    m = pack(model)
-    R, p, _ = _kin.tibia_pose(np.asarray(q, complex), m.knee_centre)
-    if m.surf_kind == 1:
-        out = np.full(len(m.face_comp), -np.inf)
-        for i, (ci, c) in enumerate(zip(m.face_comp, m.face_centre)):
-            t = _con.to_tibia(R, c[0] - p[0], c[1] - p[1], c[2] - p[2])
-            ok, d = _con.surface_face(m.surf_h, ci, m.surf_origin[ci, 0], m.surf_origin[ci, 1], m.surf_step, m.surf_bound[ci, 4], t)[:2]
-            if ok:
-                out[i] = d.real
-        return out
-    rn = _con.plane_normals(R, m.plane_normal)
-    return np.array([_con.face_depth(m.plane_offset[ci], rn[ci], tuple(c), p)[0].real
-                     for ci, c in zip(m.face_comp, m.face_centre)])
+    return _con.face_depths(pack(model), np.asarray(q, float))
 
 
 __all__ = ["COMPARTMENTS", "CompartmentContact", "compartments", "face_depths"]

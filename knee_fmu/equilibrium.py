@@ -129,8 +129,8 @@ def potential_energies(model, q, quadriceps_force, data=None):
     """Energies (J) of the bundles, the contact faces and the vastii (constant force) at q (7,):
     their generalized forces are -dV/dq."""
     with solve_data(model, data) as d:
-        energies = assembly.potential_energy(pack(model), d, np.asarray(q, complex), float(quadriceps_force))
-    return tuple(float(np.real(v)) for v in energies)
+        energies = assembly.potential_energy(pack(model), d, np.asarray(q, float), float(quadriceps_force))
+    return tuple(float(v) for v in energies)
 
 
 def check_jacobian(model, q, quadriceps_force, load=NO_LOAD, step=1e-7):

@@ -38,11 +38,11 @@ def poses(model, q):
     The tilt is the patella's rotation about -z (femur frame).
     """
     m = pack(model)
-    q = np.asarray(q, complex)
-    ps = _kin.pose(m, q)
-    tilt = _kin.patella_path(q[6], m.pat_c, m.pat_r, m.pat_ratio, m.pat_lat)[2]
-    return (np.real(np.reshape(ps.R, (3, 3))), np.real(np.array(ps.p)), np.real(np.reshape(ps.E, (3, 3))),
-            np.real(np.array(ps.pole)), float(np.real(tilt)))
+    q = np.asarray(q, float)
+    R, p, e1, e2, _ = _kin.tibia_pose(q, m.knee_centre)
+    pole = _kin.patella_pose(m, float(q[6]))[0]
+    E = np.column_stack([(0.0, 0.0, -1.0), e1, e2])      # columns: flexion, adduction, rotation rate axes
+    return np.reshape(R, (3, 3)), np.array(p), E, np.array(pole), float(_kin.patella_tilt(m, float(q[6])))
 
 
 __all__ = ["COORDINATES", "FREE", "N_COORD", "euler_zxy", "knee_rotation", "poses", "rotation_zxy", "tibia_rotation", "zxy_matrix"]

@@ -37,7 +37,7 @@ def wrap_clearance(model, q):
 def potential_energy(model, q):
     """Total strain energy (J) of all bundles at coordinates q (7,)."""
     m = pack(model)
-    return float(np.real(_asm.potential_energy(m, make_data(m), np.asarray(q, complex), 0.0)[0]))
+    return float(_asm.potential_energy(m, make_data(m), np.asarray(q, float), 0.0)[0])
 
 
 __all__ = ["FEMUR", "PATELLA", "TIBIA", "blankevoort_energy", "blankevoort_force", "bundle_lengths", "potential_energy",

@@ -28,6 +28,7 @@ import sys
 import numpy as np
 
 MODELS = {"": None, "surface/": "models/surface_knee.toml"}     # key prefix: model TOML (None: the default model)
+EXTRA_MODELS = {"planes/": "models/planes_knee.toml", "mobile/": "models/meniscus_mobile_knee.toml"}   # with --all-models
 
 
 def collect():
@@ -166,8 +167,11 @@ def main(argv=None):
     ap.add_argument("--save", help="write a fresh run to this JSON instead of comparing")
     ap.add_argument("--rtol", type=float, default=1e-12)
     ap.add_argument("--ignore", action="append", default=[], help="substring of keys to leave out (repeatable)")
+    ap.add_argument("--all-models", action="store_true", help="also the planes and the mobile-meniscus models (EXTRA_MODELS)")
     ap.add_argument("--gravity-from", type=float, help="gravity (m/s2) the baseline's body weights were computed with")
     args = ap.parse_args(argv)
+    if args.all_models:
+        MODELS.update(EXTRA_MODELS)
     new = collect()
     if args.save:
         with open(args.save, "w") as fh:

@@ -14,6 +14,10 @@ normal, as in Simbody's elastic foundation; its energy is k A d^2 / 2. Two surfa
   local surface normal (magnitude k A d c L, L = sqrt(1 + h_x^2 + h_z^2): within a few per cent
   of k A d where the local slope departs from the mean), derived from the energy, so Q = -dV/dq.
   A face over no cell of data (outside the grid or a cell with a NaN node) carries nothing.
+
+Each surface is one element here: :func:`plane_contact` and :func:`surface_contact` give the force, the moment and
+their derivatives (real, analytic) and the records; :func:`contact_energy` the energy. The faces are culled first
+(:func:`candidates`, kept in the solve's Data).
 """
 
 from __future__ import annotations
@@ -22,11 +26,12 @@ import numpy as np
 
 from ..jit import njit
 from .kinematics import tibia_pose
+from .records import record_face
 
 
 @njit
 def face_force(stiffness, area, depth):
-    """Normal force (N) of one face at penetration depth (m), d > 0 (float or complex)."""
+    """Normal force (N) of one face at penetration depth (m), d > 0."""
     return stiffness * area * depth
 
 
@@ -36,21 +41,8 @@ def face_energy(stiffness, area, depth):
     return 0.5 * stiffness * area * depth * depth
 
 
-@njit
-def plane_normals(R, plane_normal):
-    """Plateau normals (2,3) tibia frame rotated into the femur frame, R n: two complex 3-tuples."""
-    n, k = plane_normal[0], plane_normal[1]
-    return ((R[0] * n[0] + R[1] * n[1] + R[2] * n[2], R[3] * n[0] + R[4] * n[1] + R[5] * n[2], R[6] * n[0] + R[7] * n[1] + R[8] * n[2]),
-            (R[0] * k[0] + R[1] * k[1] + R[2] * k[2], R[3] * k[0] + R[4] * k[1] + R[5] * k[2], R[6] * k[0] + R[7] * k[1] + R[8] * k[2]))
 
 
-@njit
-def face_depth(offset, n_F, centre, p):
-    """Depth (m) of a face centre (3-tuple, femur frame) below its plane, and the centre relative to the
-    tibia origin p: depth = offset - n . R^T (c - p) = offset - (R n) . (c - p)."""
-    rx, ry, rz = centre[0] - p[0], centre[1] - p[1], centre[2] - p[2]
-    depth = offset - (n_F[0] * rx + n_F[1] * ry + n_F[2] * rz)
-    return depth, rx, ry, rz
 
 
 # Candidate faces (the solve's mechanics.data.Data: cand, cand_ref): per compartment, every face whose bound value g = level - v . c
@@ -257,12 +249,6 @@ def candidates(m, d, ci, R, p):
     return count
 
 
-@njit
-def real_pose(m, q):
-    """Tibia orientation R (9-tuple) and origin p (3-tuple) at the real coordinates q (7,), as the kernels compute them."""
-    Rc, pc, _ = tibia_pose(q.astype(np.complex128), m.knee_centre)
-    return ((Rc[0].real, Rc[1].real, Rc[2].real, Rc[3].real, Rc[4].real, Rc[5].real, Rc[6].real, Rc[7].real, Rc[8].real),
-            (pc[0].real, pc[1].real, pc[2].real))
 
 
 @njit
@@ -279,7 +265,7 @@ def active_faces(m, d, q):
 def plane_faces_moments(m, d, q):
     """:func:`active_faces` and their area moments (:func:`plane_area_moments`, the same sums in the same order) in one
     pass over the candidates' contiguous data."""
-    R, p = real_pose(m, q)
+    R, p = tibia_pose(q, m.knee_centre)[:2]
     n0 = candidates(m, d, 0, R, p)
     n1 = candidates(m, d, 1, R, p)
     out = np.empty(n0 + n1, np.int64)
@@ -333,42 +319,12 @@ def add_area_moments(S, ci, a, x, y, z):
     S[ci, 9] += az * z
 
 
-@njit
-def plane_contact_closed(m, d, R, pt, S):
-    """Force and moment (femur frame, about the tibia origin pt) of the plateau planes on the tibia over the faces
-    whose area moments are S (2, N_MOMENTS) (:func:`plane_area_moments`), in closed form: the law is linear in depth.
-
-    Per compartment (normal n = R n_t, centroid o, c relative to o): d = beta - n . c with beta = offset + n . (pt - o),
-    F = -k n sum A d = -k n (beta S0 - n . S1), M = -k (beta S1 - S2 n) x n + (o - pt) x F. R, pt real or complex."""
-    rn0, rn1 = plane_normals(R, m.plane_normal)
-    fx, fy, fz, mx, my, mz = 0j, 0j, 0j, 0j, 0j, 0j
-    for ci in range(2):
-        if S[ci, 0] == 0.0:
-            continue
-        n = rn0 if ci == 0 else rn1
-        ox, oy, oz = d.cand_ref[ci, CAND_O], d.cand_ref[ci, CAND_O + 1], d.cand_ref[ci, CAND_O + 2]
-        bx, by, bz = pt[0] - ox, pt[1] - oy, pt[2] - oz
-        beta = m.plane_offset[ci] + n[0] * bx + n[1] * by + n[2] * bz
-        total = beta * S[ci, 0] - (n[0] * S[ci, 1] + n[1] * S[ci, 2] + n[2] * S[ci, 3])
-        wx = beta * S[ci, 1] - (S[ci, 4] * n[0] + S[ci, 5] * n[1] + S[ci, 6] * n[2])
-        wy = beta * S[ci, 2] - (S[ci, 5] * n[0] + S[ci, 7] * n[1] + S[ci, 8] * n[2])
-        wz = beta * S[ci, 3] - (S[ci, 6] * n[0] + S[ci, 8] * n[1] + S[ci, 9] * n[2])
-        k = -m.k_cart
-        gx, gy, gz = k * total * n[0], k * total * n[1], k * total * n[2]
-        fx += gx
-        fy += gy
-        fz += gz
-        # -k W x n - (pt - o) x F
-        mx += k * (wy * n[2] - wz * n[1]) - (by * gz - bz * gy)
-        my += k * (wz * n[0] - wx * n[2]) - (bz * gx - bx * gz)
-        mz += k * (wx * n[1] - wy * n[0]) - (bx * gy - by * gx)
-    return fx, fy, fz, mx, my, mz
 
 
 @njit
 def active_faces_full(m, q):
     """:func:`active_faces` by a scan of every face (no candidates): the reference of the culling."""
-    R, p = real_pose(m, q)
+    R, p = tibia_pose(q, m.knee_centre)[:2]
     out = np.empty(m.face_centre.shape[0], np.int64)
     count = 0
     for ci in range(2):
@@ -381,73 +337,14 @@ def active_faces_full(m, q):
     return out[:count]
 
 
-@njit
-def surface_cell(origin_x, origin_z, inv_step, x, z):
-    """Grid cell (ix, iz) of the tibia-frame point (x, z) (complex: the index comes from the real parts)
-    and the local coordinates (u, w) in [0, 1) of the point in it (complex, analytic in x, z); inv_step = 1 / grid step
-    (a product: numba divides complex numbers by a float as complex by complex)."""
-    gu, gw = (x - origin_x) * inv_step, (z - origin_z) * inv_step
-    ix, iz = int(np.floor(gu.real)), int(np.floor(gw.real))
-    return ix, iz, gu - ix, gw - iz
 
 
-@njit
-def cell_height(c, u, w):
-    """Height h (m) of a bicubic cell with power coefficients c (16-tuple, h = sum c[4 i + j] u^i w^j) at local
-    (u, w) (float or complex), and dh/du, dh/dw (m per cell)."""
-    a0 = c[0] + w * (c[1] + w * (c[2] + w * c[3]))
-    a1 = c[4] + w * (c[5] + w * (c[6] + w * c[7]))
-    a2 = c[8] + w * (c[9] + w * (c[10] + w * c[11]))
-    a3 = c[12] + w * (c[13] + w * (c[14] + w * c[15]))
-    b0 = c[1] + w * (2.0 * c[2] + 3.0 * w * c[3])
-    b1 = c[5] + w * (2.0 * c[6] + 3.0 * w * c[7])
-    b2 = c[9] + w * (2.0 * c[10] + 3.0 * w * c[11])
-    b3 = c[13] + w * (2.0 * c[14] + 3.0 * w * c[15])
-    return (a0 + u * (a1 + u * (a2 + u * a3)), a1 + u * (2.0 * a2 + 3.0 * u * a3), b0 + u * (b1 + u * (b2 + u * b3)))
 
 
-@njit
-def cell_jet(c, u, w):
-    """As :func:`cell_height` at real (u, w), with the second derivatives: h, h_u, h_w, h_uu, h_uw, h_ww (m per cell^k)."""
-    a0 = c[0] + w * (c[1] + w * (c[2] + w * c[3]))
-    a1 = c[4] + w * (c[5] + w * (c[6] + w * c[7]))
-    a2 = c[8] + w * (c[9] + w * (c[10] + w * c[11]))
-    a3 = c[12] + w * (c[13] + w * (c[14] + w * c[15]))
-    b0 = c[1] + w * (2.0 * c[2] + 3.0 * w * c[3])
-    b1 = c[5] + w * (2.0 * c[6] + 3.0 * w * c[7])
-    b2 = c[9] + w * (2.0 * c[10] + 3.0 * w * c[11])
-    b3 = c[13] + w * (2.0 * c[14] + 3.0 * w * c[15])
-    e0 = 2.0 * c[2] + 6.0 * w * c[3]
-    e1 = 2.0 * c[6] + 6.0 * w * c[7]
-    e2 = 2.0 * c[10] + 6.0 * w * c[11]
-    e3 = 2.0 * c[14] + 6.0 * w * c[15]
-    return (a0 + u * (a1 + u * (a2 + u * a3)), a1 + u * (2.0 * a2 + 3.0 * u * a3), b0 + u * (b1 + u * (b2 + u * b3)),
-            2.0 * a2 + 6.0 * u * a3, b1 + u * (2.0 * b2 + 3.0 * u * b3), e0 + u * (e1 + u * (e2 + u * e3)))
 
 
-@njit
-def cell_curvature(c, u, w):
-    """The second derivatives h_uu, h_uw, h_ww (m per cell^2) of :func:`cell_jet` alone (the same expressions)."""
-    a2 = c[8] + w * (c[9] + w * (c[10] + w * c[11]))
-    a3 = c[12] + w * (c[13] + w * (c[14] + w * c[15]))
-    b1 = c[5] + w * (2.0 * c[6] + 3.0 * w * c[7])
-    b2 = c[9] + w * (2.0 * c[10] + 3.0 * w * c[11])
-    b3 = c[13] + w * (2.0 * c[14] + 3.0 * w * c[15])
-    e0 = 2.0 * c[2] + 6.0 * w * c[3]
-    e1 = 2.0 * c[6] + 6.0 * w * c[7]
-    e2 = 2.0 * c[10] + 6.0 * w * c[11]
-    e3 = 2.0 * c[14] + 6.0 * w * c[15]
-    return 2.0 * a2 + 6.0 * u * a3, b1 + u * (2.0 * b2 + 3.0 * u * b3), e0 + u * (e1 + u * (e2 + u * e3))
 
 
-@njit
-def cell_height_complex(c, u, w):
-    """:func:`cell_height` at complex (u, w) for the complex step: the real parts evaluated in real arithmetic and the
-    imaginary parts carried to first order, h(u_r + i u_i) = h + i (h_u u_i + h_w w_i), exact to round-off for the
-    step's imaginary parts (1e-20 relative: the second-order terms vanish), about three times cheaper."""
-    ur, ui, wr, wi = u.real, u.imag, w.real, w.imag
-    h, hu, hw, huu, huw, hww = cell_jet(c, ur, wr)
-    return complex(h, hu * ui + hw * wi), complex(hu, huu * ui + huw * wi), complex(hw, huw * ui + hww * wi)
 
 
 @njit(inline="always")
@@ -457,32 +354,8 @@ def cell_coefficients(cells, ci, ix, iz):
     return (r[0], r[1], r[2], r[3], r[4], r[5], r[6], r[7], r[8], r[9], r[10], r[11], r[12], r[13], r[14], r[15])
 
 
-@njit(inline="always")
-def surface_face(cells, ci, ox, oz, step, cosine, t):
-    """Depth (m) of the face centre t (complex 3-tuple, tibia frame) below the height field of compartment ci and the
-    depth's gradient (tibia frame): d = cosine (h(t_x, t_z) - t_y), grad d = cosine (h_x, -1, h_z).
-
-    cosine is the compartment's constant normal factor (Packed.surf_bound): d is the depth along the normal of the
-    compartment's mean plane, the plane law exactly on a flat field. valid = False over no data (no contact)."""
-    inv = 1.0 / step
-    ix, iz, u, w = surface_cell(ox, oz, inv, t[0], t[2])
-    if ix < 0 or iz < 0 or ix >= cells.shape[1] or iz >= cells.shape[2] or not np.isfinite(cells[ci, ix, iz, 0]):
-        return False, 0j, 0j, 0j, 0j
-    h, hu, hw = cell_height_complex(cell_coefficients(cells, ci, ix, iz), u, w)
-    cs = cosine * inv
-    return True, cosine * (h - t[1]), cs * hu, -cosine + 0j, cs * hw
 
 
-@njit
-def surface_heights(hn, origin, step, comp, xz):
-    """Heights (n,) m of the surface of compartment comp[k] at the tibia-frame points xz (n, 2) (NaN over no data)."""
-    out = np.full(xz.shape[0], np.nan)
-    for k in range(xz.shape[0]):
-        ci = comp[k]
-        ok, d = surface_face(hn, ci, origin[ci, 0], origin[ci, 1], step, 1.0, (xz[k, 0] + 0j, 0j, xz[k, 1] + 0j))[:2]
-        if ok:
-            out[k] = d.real
-    return out
 
 
 @njit
@@ -513,7 +386,7 @@ SD_T, SD_U, SD_W, SD_H, SD_HU, SD_HW, SD_IX, SD_IZ = 0, 3, 4, 5, 6, 7, 8, 9
 def surface_faces_data(m, d, q):
     """:func:`active_surface_faces` and, per face found, its (N_SURF_DATA,) row of the evaluation already made (SD_*
     columns), so that the assembly at the same pose does not repeat it."""
-    R, p = real_pose(m, q)
+    R, p = tibia_pose(q, m.knee_centre)[:2]
     n0 = candidates(m, d, 0, R, p)
     n1 = candidates(m, d, 1, R, p)
     out = np.empty(n0 + n1, np.int64)
@@ -556,3 +429,321 @@ def contact_faces(m, d, q):
     if m.surf_kind == 1:
         return active_surface_faces(m, d, q)
     return active_faces(m, d, q)
+
+
+@njit(inline="always")
+def cell_jet(c, u, w):
+    """Height h (m) of a bicubic cell with power coefficients c (16-tuple, h = sum c[4 i + j] u^i w^j) at local
+    (u, w), with its derivatives: h, h_u, h_w, h_uu, h_uw, h_ww (m per cell^k)."""
+    a0 = c[0] + w * (c[1] + w * (c[2] + w * c[3]))
+    a1 = c[4] + w * (c[5] + w * (c[6] + w * c[7]))
+    a2 = c[8] + w * (c[9] + w * (c[10] + w * c[11]))
+    a3 = c[12] + w * (c[13] + w * (c[14] + w * c[15]))
+    b0 = c[1] + w * (2.0 * c[2] + 3.0 * w * c[3])
+    b1 = c[5] + w * (2.0 * c[6] + 3.0 * w * c[7])
+    b2 = c[9] + w * (2.0 * c[10] + 3.0 * w * c[11])
+    b3 = c[13] + w * (2.0 * c[14] + 3.0 * w * c[15])
+    e0 = 2.0 * c[2] + 6.0 * w * c[3]
+    e1 = 2.0 * c[6] + 6.0 * w * c[7]
+    e2 = 2.0 * c[10] + 6.0 * w * c[11]
+    e3 = 2.0 * c[14] + 6.0 * w * c[15]
+    return (a0 + u * (a1 + u * (a2 + u * a3)), a1 + u * (2.0 * a2 + 3.0 * u * a3), b0 + u * (b1 + u * (b2 + u * b3)),
+            2.0 * a2 + 6.0 * u * a3, b1 + u * (2.0 * b2 + 3.0 * u * b3), e0 + u * (e1 + u * (e2 + u * e3)))
+
+
+@njit(inline="always")
+def cell_height(c, u, w):
+    """h, dh/du, dh/dw of :func:`cell_jet` (inlined: the second derivatives are not computed)."""
+    return cell_jet(c, u, w)[:3]
+
+
+@njit
+def surface_depth(m, ci, t):
+    """Whether the tibia-frame point t (3-tuple) lies over data of compartment ci's height field, and its depth (m)
+    below it along the mean plane's normal, d = cosine (h(t_x, t_z) - t_y)."""
+    inv = 1.0 / m.surf_step
+    gu, gw = (t[0] - m.surf_origin[ci, 0]) * inv, (t[2] - m.surf_origin[ci, 1]) * inv
+    ix, iz = int(np.floor(gu)), int(np.floor(gw))
+    if ix < 0 or iz < 0 or ix >= m.surf_h.shape[1] or iz >= m.surf_h.shape[2] or not np.isfinite(m.surf_h[ci, ix, iz, 0]):
+        return False, 0.0
+    h = cell_height(cell_coefficients(m.surf_h, ci, ix, iz), gu - ix, gw - iz)[0]
+    return True, m.surf_bound[ci, 4] * (h - t[1])
+
+
+@njit
+def surface_heights(hn, origin, step, comp, xz):
+    """Heights (n,) m of the surface of compartment comp[k] at the tibia-frame points xz (n, 2) (NaN over no data);
+    hn: the cells' coefficients (model.surface_cells)."""
+    out = np.full(xz.shape[0], np.nan)
+    inv = 1.0 / step
+    for k in range(xz.shape[0]):
+        ci = comp[k]
+        gu, gw = (xz[k, 0] - origin[ci, 0]) * inv, (xz[k, 1] - origin[ci, 1]) * inv
+        ix, iz = int(np.floor(gu)), int(np.floor(gw))
+        if ix < 0 or iz < 0 or ix >= hn.shape[1] or iz >= hn.shape[2] or not np.isfinite(hn[ci, ix, iz, 0]):
+            continue
+        out[k] = cell_height(cell_coefficients(hn, ci, ix, iz), gu - ix, gw - iz)[0]
+    return out
+
+
+@njit
+def face_depths(m, q):
+    """Depth (m) of every femoral face centre below its tibial surface at the coordinates q (7,) (plane, or the height
+    field along its mean plane's normal; -inf over no data)."""
+    R, p = tibia_pose(q, m.knee_centre)[:2]
+    out = np.empty(m.face_area.shape[0])
+    for i in range(m.face_area.shape[0]):
+        ci = m.face_comp[i]
+        t = to_tibia(R, m.face_centre[i, 0] - p[0], m.face_centre[i, 1] - p[1], m.face_centre[i, 2] - p[2])
+        if m.surf_kind == 1:
+            ok, dep = surface_depth(m, ci, t)
+            out[i] = dep if ok else -np.inf
+        else:
+            n = m.plane_normal[ci]
+            out[i] = m.plane_offset[ci] - (n[0] * t[0] + n[1] * t[1] + n[2] * t[2])
+    return out
+
+
+@njit
+def contact_energy(m, q):
+    """Elastic energy (J) of the faces in contact at the coordinates q (7,): sum k A d^2 / 2 (every face scanned)."""
+    depth = face_depths(m, q)
+    v = 0.0
+    for i in range(depth.shape[0]):
+        if depth[i] > 0.0:
+            v += face_energy(m.k_cart, m.face_area[i], depth[i])
+    return v
+
+
+@njit
+def plane_contact(m, d, R, p, e1, e2, S, active, want, acc, dF, dM, out_con):
+    """The plateau planes' force and moment on the tibia (femur frame, about p) over the faces ``active``, in closed
+    form from their area moments S (2, N_MOMENTS) (:func:`plane_area_moments`; the law is linear in depth), with their
+    derivatives: per compartment (normal n = R n_t, centroid o, c relative to o) d = beta - n . c with
+    beta = offset + n . (p - o), F = -k n sum A d = -k n (beta S0 - n . S1), M = -k (beta S1 - S2 n) x n + (o - p) x F;
+    n turns with the tibia (dn = e_j x n), p moves with the translations. Sums into acc (F, M about p) and dF, dM
+    (mechanics.assembly.evaluate); records the faces into out_con unless it is empty."""
+    if out_con.shape[0] > 0:
+        plane_records(m, R, p, active, out_con)
+    for ci in range(2):
+        if S[ci, 0] == 0.0:
+            continue
+        nt = m.plane_normal[ci]
+        n = (R[0] * nt[0] + R[1] * nt[1] + R[2] * nt[2], R[3] * nt[0] + R[4] * nt[1] + R[5] * nt[2],
+             R[6] * nt[0] + R[7] * nt[1] + R[8] * nt[2])
+        b = (p[0] - d.cand_ref[ci, CAND_O], p[1] - d.cand_ref[ci, CAND_O + 1], p[2] - d.cand_ref[ci, CAND_O + 2])
+        beta = m.plane_offset[ci] + n[0] * b[0] + n[1] * b[1] + n[2] * b[2]
+        s1 = (S[ci, 1], S[ci, 2], S[ci, 3])
+        total = beta * S[ci, 0] - (n[0] * s1[0] + n[1] * s1[1] + n[2] * s1[2])
+        W = (beta * s1[0] - (S[ci, 4] * n[0] + S[ci, 5] * n[1] + S[ci, 6] * n[2]),
+             beta * s1[1] - (S[ci, 5] * n[0] + S[ci, 7] * n[1] + S[ci, 8] * n[2]),
+             beta * s1[2] - (S[ci, 6] * n[0] + S[ci, 8] * n[1] + S[ci, 9] * n[2]))
+        k = -m.k_cart
+        F = (k * total * n[0], k * total * n[1], k * total * n[2])
+        acc[0] += F[0]
+        acc[1] += F[1]
+        acc[2] += F[2]
+        # M = k W x n - b x F
+        acc[3] += k * (W[1] * n[2] - W[2] * n[1]) - (b[1] * F[2] - b[2] * F[1])
+        acc[4] += k * (W[2] * n[0] - W[0] * n[2]) - (b[2] * F[0] - b[0] * F[2])
+        acc[5] += k * (W[0] * n[1] - W[1] * n[0]) - (b[0] * F[1] - b[1] * F[0])
+        if not want:
+            continue
+        for j in range(5):
+            if j < 2:
+                a = e1 if j == 0 else e2
+                dn = (a[1] * n[2] - a[2] * n[1], a[2] * n[0] - a[0] * n[2], a[0] * n[1] - a[1] * n[0])
+                db = (0.0, 0.0, 0.0)
+            else:
+                dn = (0.0, 0.0, 0.0)
+                db = (1.0 if j == 2 else 0.0, 1.0 if j == 3 else 0.0, 1.0 if j == 4 else 0.0)
+            dbeta = dn[0] * b[0] + dn[1] * b[1] + dn[2] * b[2] + n[0] * db[0] + n[1] * db[1] + n[2] * db[2]
+            dtotal = dbeta * S[ci, 0] - (dn[0] * s1[0] + dn[1] * s1[1] + dn[2] * s1[2])
+            dW = (dbeta * s1[0] - (S[ci, 4] * dn[0] + S[ci, 5] * dn[1] + S[ci, 6] * dn[2]),
+                  dbeta * s1[1] - (S[ci, 5] * dn[0] + S[ci, 7] * dn[1] + S[ci, 8] * dn[2]),
+                  dbeta * s1[2] - (S[ci, 6] * dn[0] + S[ci, 8] * dn[1] + S[ci, 9] * dn[2]))
+            dFc = (k * (dtotal * n[0] + total * dn[0]), k * (dtotal * n[1] + total * dn[1]), k * (dtotal * n[2] + total * dn[2]))
+            dF[0, j] += dFc[0]
+            dF[1, j] += dFc[1]
+            dF[2, j] += dFc[2]
+            dM[0, j] += (k * (dW[1] * n[2] - dW[2] * n[1] + W[1] * dn[2] - W[2] * dn[1])
+                         - (db[1] * F[2] - db[2] * F[1]) - (b[1] * dFc[2] - b[2] * dFc[1]))
+            dM[1, j] += (k * (dW[2] * n[0] - dW[0] * n[2] + W[2] * dn[0] - W[0] * dn[2])
+                         - (db[2] * F[0] - db[0] * F[2]) - (b[2] * dFc[0] - b[0] * dFc[2]))
+            dM[2, j] += (k * (dW[0] * n[1] - dW[1] * n[0] + W[0] * dn[1] - W[1] * dn[0])
+                         - (db[0] * F[1] - db[1] * F[0]) - (b[0] * dFc[1] - b[1] * dFc[0]))
+
+
+@njit
+def plane_records(m, R, p, active, out_con):
+    """The plateau planes' per-compartment records (as plane_contact) of the faces ``active``, real pose (R, p)."""
+    for ci in range(2):
+        nt = m.plane_normal[ci]
+        n0 = R[0] * nt[0] + R[1] * nt[1] + R[2] * nt[2]
+        n1 = R[3] * nt[0] + R[4] * nt[1] + R[5] * nt[2]
+        n2 = R[6] * nt[0] + R[7] * nt[1] + R[8] * nt[2]
+        for k in range(active.shape[0]):
+            i = active[k]
+            if m.face_comp[i] != ci:
+                continue
+            rx, ry, rz = m.face_centre[i, 0] - p[0], m.face_centre[i, 1] - p[1], m.face_centre[i, 2] - p[2]
+            depth = m.plane_offset[ci] - (n0 * rx + n1 * ry + n2 * rz)
+            if depth <= 0.0:
+                continue
+            # face centre in the tibia frame, moved onto the plane
+            ctx = R[0] * rx + R[3] * ry + R[6] * rz
+            cty = R[1] * rx + R[4] * ry + R[7] * rz
+            ctz = R[2] * rx + R[5] * ry + R[8] * rz
+            record_face(out_con, ci, m.k_cart * m.face_area[i] * depth, ctx + depth * nt[0], cty + depth * nt[1], ctz + depth * nt[2],
+                        m.face_area[i], m.k_cart * depth)
+
+
+@njit
+def surface_contact(m, R, p, e1, e2, active, data, want, acc, dF, dM, out_con):
+    """The height-field contact's force and moment on the tibia (femur frame, about p) with their derivatives (without
+    the axis term d e2/d adduction . M, which evaluate adds for the total moment); sums into acc, dF, dM;
+    records into out_con unless it is empty. ``data``: the faces' rows of contact.surface_faces_data at this pose (the
+    interpolation is not repeated) or, if it has another length, none (each face is evaluated here).
+
+    Summed in the tibia frame and rotated once. Face i at t_i = R^T (c_i - p) carries f_i = k A d g (g = grad d) with
+    stiffness K_i = df_i/dt_i = k A (g g^T + d Hess d); a pose change (tibia-frame rotation w, translation v) moves it
+    by dt_i = -w x t_i - v, so with the sums Ks = sum K_i, A = sum K_i [t_i]x, P = sum t_i f_i^T,
+    C = sum [t_i]x K_i [t_i]x: dF_t = A w - Ks v, dM_t = (tr P I - P + C) w + ([F_t]x + A^T) v (F_t = sum f_i,
+    M_t = sum t_i x f_i, about p); in the femur frame F = R F_t, M = R M_t, and a rotation e_j adds e_j x F, e_j x M."""
+    inv = 1.0 / m.surf_step
+    record = out_con.shape[0] > 0
+    Fx_t, Fy_t, Fz_t, Mx_t, My_t, Mz_t = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    ks00, ks01, ks02, ks11, ks12, ks22 = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    A = np.zeros((3, 3))
+    P = np.zeros((3, 3))
+    c00, c01, c02, c11, c12, c22 = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    given = data.shape[0] == active.shape[0] and data.shape[1] > SD_IZ
+    for k in range(active.shape[0]):
+        i = active[k]
+        ci = m.face_comp[i]
+        if given:
+            row = data[k]
+            tx, ty, tz, u, w = row[0], row[1], row[2], row[SD_U], row[SD_W]
+            h, hu, hw, ix, iz = row[SD_H], row[SD_HU], row[SD_HW], int(row[SD_IX]), int(row[SD_IZ])
+        else:
+            rx, ry, rz = m.face_centre[i, 0] - p[0], m.face_centre[i, 1] - p[1], m.face_centre[i, 2] - p[2]
+            tx, ty, tz = R[0] * rx + R[3] * ry + R[6] * rz, R[1] * rx + R[4] * ry + R[7] * rz, R[2] * rx + R[5] * ry + R[8] * rz
+            gu, gw = (tx - m.surf_origin[ci, 0]) * inv, (tz - m.surf_origin[ci, 1]) * inv
+            ix, iz = int(np.floor(gu)), int(np.floor(gw))
+            if ix < 0 or iz < 0 or ix >= m.surf_h.shape[1] or iz >= m.surf_h.shape[2] or not np.isfinite(m.surf_h[ci, ix, iz, 0]):
+                continue
+            u, w = gu - ix, gw - iz
+            h, hu, hw = cell_height(cell_coefficients(m.surf_h, ci, ix, iz), u, w)
+        cs = m.surf_bound[ci, 4]
+        huu, huw, hww = 0.0, 0.0, 0.0
+        if want:
+            huu, huw, hww = cell_jet(cell_coefficients(m.surf_h, ci, ix, iz), u, w)[3:]
+        dep = cs * (h - ty)
+        if dep <= 0.0:
+            continue
+        gx, gy, gz = cs * hu * inv, -cs, cs * hw * inv
+        ka = m.k_cart * m.face_area[i]
+        s = ka * dep
+        fx, fy, fz = s * gx, s * gy, s * gz
+        Fx_t += fx
+        Fy_t += fy
+        Fz_t += fz
+        Mx_t += ty * fz - tz * fy
+        My_t += tz * fx - tx * fz
+        Mz_t += tx * fy - ty * fx
+        if record:
+            # face centre moved onto the surface along the normal
+            record_face(out_con, ci, s, tx - dep * gx, ty - dep * gy, tz - dep * gz, m.face_area[i], m.k_cart * dep)
+        if not want:
+            continue
+        hxx, hxz, hzz = cs * huu * inv * inv, cs * huw * inv * inv, cs * hww * inv * inv
+        k00, k01, k02 = ka * (gx * gx + dep * hxx), ka * gx * gy, ka * (gx * gz + dep * hxz)
+        k11, k12, k22 = ka * gy * gy, ka * gy * gz, ka * (gz * gz + dep * hzz)
+        ks00 += k00
+        ks01 += k01
+        ks02 += k02
+        ks11 += k11
+        ks12 += k12
+        ks22 += k22
+        # B = K [t]x, [t]x = ((0, -tz, ty), (tz, 0, -tx), (-ty, tx, 0))
+        b00, b01, b02 = k01 * tz - k02 * ty, k02 * tx - k00 * tz, k00 * ty - k01 * tx
+        b10, b11, b12 = k11 * tz - k12 * ty, k12 * tx - k01 * tz, k01 * ty - k11 * tx
+        b20, b21, b22 = k12 * tz - k22 * ty, k22 * tx - k02 * tz, k02 * ty - k12 * tx
+        A[0, 0] += b00
+        A[0, 1] += b01
+        A[0, 2] += b02
+        A[1, 0] += b10
+        A[1, 1] += b11
+        A[1, 2] += b12
+        A[2, 0] += b20
+        A[2, 1] += b21
+        A[2, 2] += b22
+        # [t]x B (symmetric)
+        c00 += ty * b20 - tz * b10
+        c01 += ty * b21 - tz * b11
+        c02 += ty * b22 - tz * b12
+        c11 += tz * b01 - tx * b21
+        c12 += tz * b02 - tx * b22
+        c22 += tx * b12 - ty * b02
+        P[0, 0] += tx * fx
+        P[0, 1] += tx * fy
+        P[0, 2] += tx * fz
+        P[1, 0] += ty * fx
+        P[1, 1] += ty * fy
+        P[1, 2] += ty * fz
+        P[2, 0] += tz * fx
+        P[2, 1] += tz * fy
+        P[2, 2] += tz * fz
+    Fx = R[0] * Fx_t + R[1] * Fy_t + R[2] * Fz_t
+    Fy = R[3] * Fx_t + R[4] * Fy_t + R[5] * Fz_t
+    Fz = R[6] * Fx_t + R[7] * Fy_t + R[8] * Fz_t
+    Mx = R[0] * Mx_t + R[1] * My_t + R[2] * Mz_t
+    My = R[3] * Mx_t + R[4] * My_t + R[5] * Mz_t
+    Mz = R[6] * Mx_t + R[7] * My_t + R[8] * Mz_t
+    acc[0] += Fx
+    acc[1] += Fy
+    acc[2] += Fz
+    acc[3] += Mx
+    acc[4] += My
+    acc[5] += Mz
+    if not want:
+        return
+    trace = P[0, 0] + P[1, 1] + P[2, 2]
+    for j in range(5):
+        # the motion in the tibia frame: w = R^T e_j (rotations), v = R^T e_(j-2) (translations, row j - 2 of R)
+        if j < 2:
+            e = e1 if j == 0 else e2
+            w0, w1, w2 = R[0] * e[0] + R[3] * e[1] + R[6] * e[2], R[1] * e[0] + R[4] * e[1] + R[7] * e[2], R[2] * e[0] + R[5] * e[1] + R[8] * e[2]
+            a0 = A[0, 0] * w0 + A[0, 1] * w1 + A[0, 2] * w2
+            a1 = A[1, 0] * w0 + A[1, 1] * w1 + A[1, 2] * w2
+            a2 = A[2, 0] * w0 + A[2, 1] * w1 + A[2, 2] * w2
+            m0 = (trace - P[0, 0] + c00) * w0 + (c01 - P[0, 1]) * w1 + (c02 - P[0, 2]) * w2
+            m1 = (c01 - P[1, 0]) * w0 + (trace - P[1, 1] + c11) * w1 + (c12 - P[1, 2]) * w2
+            m2 = (c02 - P[2, 0]) * w0 + (c12 - P[2, 1]) * w1 + (trace - P[2, 2] + c22) * w2
+        else:
+            v0, v1, v2 = R[3 * (j - 2)], R[3 * (j - 2) + 1], R[3 * (j - 2) + 2]
+            a0 = -(ks00 * v0 + ks01 * v1 + ks02 * v2)
+            a1 = -(ks01 * v0 + ks11 * v1 + ks12 * v2)
+            a2 = -(ks02 * v0 + ks12 * v1 + ks22 * v2)
+            m0 = (Fy_t * v2 - Fz_t * v1) + A[0, 0] * v0 + A[1, 0] * v1 + A[2, 0] * v2
+            m1 = (Fz_t * v0 - Fx_t * v2) + A[0, 1] * v0 + A[1, 1] * v1 + A[2, 1] * v2
+            m2 = (Fx_t * v1 - Fy_t * v0) + A[0, 2] * v0 + A[1, 2] * v1 + A[2, 2] * v2
+        dFx = R[0] * a0 + R[1] * a1 + R[2] * a2
+        dFy = R[3] * a0 + R[4] * a1 + R[5] * a2
+        dFz = R[6] * a0 + R[7] * a1 + R[8] * a2
+        dMx = R[0] * m0 + R[1] * m1 + R[2] * m2
+        dMy = R[3] * m0 + R[4] * m1 + R[5] * m2
+        dMz = R[6] * m0 + R[7] * m1 + R[8] * m2
+        if j < 2:
+            dFx += e[1] * Fz - e[2] * Fy
+            dFy += e[2] * Fx - e[0] * Fz
+            dFz += e[0] * Fy - e[1] * Fx
+            dMx += e[1] * Mz - e[2] * My
+            dMy += e[2] * Mx - e[0] * Mz
+            dMz += e[0] * My - e[1] * Mx
+        dF[0, j] += dFx
+        dF[1, j] += dFy
+        dF[2, j] += dFz
+        dM[0, j] += dMx
+        dM[1, j] += dMy
+        dM[2, j] += dMz

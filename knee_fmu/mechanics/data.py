@@ -3,7 +3,8 @@
 ``m`` (model.Packed) holds parameters only and is shared by every user of one model; ``d`` (:class:`Data`) is owned by
 one solve sequence (a :class:`knee_fmu.state.KneeState`, one call of the Python API) and holds what the kernels write:
 
-- the contact kernels' candidate-face cache (mechanics.contact ``candidates``): scratch, results never depend on it;
+- the contact kernels' candidate-face cache (mechanics.contact ``candidates``) and the rims' candidate blocks
+  (mechanics.meniscus ``rim_candidates``): scratch, results never depend on them;
 - the mobile menisci's displacement along their planes (mechanics.meniscus ``mobile_solve``): the inner solve's last
   solution and the next one's start. It is state: results depend on it to the inner solve's tolerance, so it is part
   of the FMU state (KneeState keeps it in its history vector and passes a view of it).
@@ -15,6 +16,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+N_MEN_REF = 20        # mechanics.meniscus.N_MEN_REF (this module imports no kernels)
+
 
 class Data(NamedTuple):
     cand: np.ndarray            # (n_face,) int64, candidate faces: medial from 0, lateral from n_medial
@@ -22,6 +25,8 @@ class Data(NamedTuple):
     cand_data: np.ndarray       # (n_face, 6) centre (femur frame), area and (height field) key and distance of each candidate
     cell_slope: np.ndarray      # (2, nx - 1, nz - 1) bound of each height-field cell's slope (m/m; computed on first use)
     men_shift: np.ndarray       # (2, 2) m, each mobile meniscus's displacement (tibia x, z) along its plane: the last solution
+    men_cand: np.ndarray        # (2, n_block) int64, each rim's candidate blocks (Packed.men_block rows)
+    men_ref: np.ndarray         # (2, N_MEN_REF) the pose of each rim's candidates (mechanics.meniscus MR_*)
 
 
 _DATA_TYPE = []
@@ -37,7 +42,9 @@ def make_data(m, men_shift=None) -> Data:
     elif not (isinstance(men_shift, np.ndarray) and men_shift.dtype == np.float64 and men_shift.shape == (2, 2)
               and men_shift.flags.c_contiguous):
         raise TypeError("men_shift: must be a C-contiguous (2, 2) float64 array")
-    d = Data(np.zeros(n_face, np.int64), np.zeros((2, 32)), np.zeros((n_face, 6)), np.zeros(m.surf_h.shape[:3]), men_shift)
+    n_block = m.men_block.shape[0]
+    d = Data(np.zeros(n_face, np.int64), np.zeros((2, 32)), np.zeros((n_face, 6)), np.zeros(m.surf_h.shape[:3]), men_shift,
+             np.zeros((2, n_block), np.int64), np.zeros((2, N_MEN_REF)))
     if not _DATA_TYPE:          # every Data is built here, of one type: typed once
         _check_data_type(d)
     return d

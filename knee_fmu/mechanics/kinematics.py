@@ -1,17 +1,17 @@
-"""Poses of the tibia and the patella from the coordinates q (femur frame, m, rad; complex).
+"""Poses of the tibia and the patella from the coordinates q (femur frame, m, rad), real, with their derivatives.
 
 q (7,): flexion, adduction, internal_rotation (rad), anterior, superior, lateral (m, tibia origin
 from the knee centre, femur frame), patella (m, the pole height, femur y). Tibia orientation
-R = Rz(-flexion) Rx(adduction) Ry(internal_rotation); E (3,3): its columns map the rotational
-coordinate rates to the angular velocity (femur frame). The patella's pole rides on a sagittal
-circle (centre c, radius r) on its anterior side, x = c_x + sqrt(r^2 - (s - c_y)^2), and tilts
-by ratio * asin((c_y - s) / r) about -z. Everything is complex so that the complex step passes.
+R = Rz(-flexion) Rx(adduction) Ry(internal_rotation); its angular velocity is -qdot_flex e_z + qdot_add e1 + qdot_rot e2
+(e1 = Rz e_x, e2 = Rz Rx e_y: the columns of the rate matrix E = (-e_z, e1, e2)). The patella's pole rides on a
+sagittal circle (centre c, radius r) on its anterior side, x = c_x + sqrt(r^2 - (s - c_y)^2), and tilts
+by ratio * asin((c_y - s) / r) about -z. A point fixed in a body moves by dx/dq_j = e_j x (x - p) for the free
+rotations and by the unit vector for the translations (:func:`point_motion`).
 """
 
 from __future__ import annotations
 
-import cmath
-from typing import NamedTuple
+import numpy as np
 
 from ..jit import njit
 from ..rotations import zxy_from_trig
@@ -21,85 +21,72 @@ FEMUR, TIBIA, PATELLA = 0, 1, 2     # constants.BODIES order
 zxy = njit(zxy_from_trig)
 
 
-class Pose(NamedTuple):
-    """Both bodies' poses, femur frame, complex; tuples only (no arrays: passing a Pose costs no reference counts)."""
-
-    R: tuple            # tibia orientation, 9 entries row-major
-    p: tuple            # tibia origin
-    E: tuple            # angular-rate matrix of the tibia, 9 entries row-major (columns: flexion, adduction, rotation)
-    pole: tuple         # patella pole (patella frame origin)
-    dpole: tuple        # d(pole)/ds
-    omega_z: complex    # patella rotation rate d/ds about +z (omega = -dtilt e_z)
-    ct: complex         # cos and sin of the patella rotation angle -tilt about z
-    st: complex
-
-
-@njit
-def row3(a, i):
-    """Row i of an (n, 3) array as a complex 3-tuple."""
-    return (a[i, 0] + 0j, a[i, 1] + 0j, a[i, 2] + 0j)
-
-
-@njit
-def vec3(a):
-    """A (3,) array as a complex 3-tuple."""
-    return (a[0] + 0j, a[1] + 0j, a[2] + 0j)
-
-
 @njit
 def tibia_pose(q, knee_centre):
-    """R (9-tuple, row-major), origin p (3-tuple) and angular-rate matrix E (9-tuple) of the tibia, complex."""
-    cz, sz = cmath.cos(-q[0]), cmath.sin(-q[0])
-    cx, sx = cmath.cos(q[1]), cmath.sin(q[1])
-    cy, sy = cmath.cos(q[2]), cmath.sin(q[2])
+    """R (9-tuple, row-major), p (3-tuple) and the free rotation axes e1 (adduction), e2 (internal rotation) and
+    d e2/d adduction at the coordinates q (7,), femur frame."""
+    cz, sz = np.cos(-q[0]), np.sin(-q[0])
+    cx, sx = np.cos(q[1]), np.sin(q[1])
+    cy, sy = np.cos(q[2]), np.sin(q[2])
     R = zxy(cz, sz, cx, sx, cy, sy)
-    # omega = -qdot_flex e_z + qdot_add Rz e_x + qdot_rot Rz Rx e_y
-    E = (0j, cz, -sz * cx,
-         0j, sz, cz * cx,
-         -1.0 + 0j, 0j, sx)
     p = (knee_centre[0] + q[3], knee_centre[1] + q[4], knee_centre[2] + q[5])
-    return R, p, E
+    return R, p, (cz, sz, 0.0), (-sz * cx, cz * cx, sx), (sz * sx, -cz * sx, cx)
 
 
 @njit
-def patella_path(s, centre, radius, tilt_ratio, lateral):
-    """Pole (3-tuple), d(pole)/ds, tilt (rad) and d(tilt)/ds on the circular path, s = pole height (m)."""
-    v = s - centre[1]
-    root = cmath.sqrt(radius * radius - v * v)
-    pole = (centre[0] + root, s, lateral + 0j)
-    dpole = (-v / root, 1.0 + 0j, 0j)
-    tilt = tilt_ratio * cmath.asin(-v / radius)
-    dtilt = -tilt_ratio / root
-    return pole, dpole, tilt, dtilt
+def patella_pose(m, s):
+    """Patella pole (3-tuple), d pole/ds, d2 pole/ds2, rotation rate w = d(angle)/ds about +z and dw/ds, and the
+    cosine and sine of its rotation angle -tilt, at the pole height s (m)."""
+    v = s - m.pat_c[1]
+    root = np.sqrt(m.pat_r * m.pat_r - v * v)
+    pole = (m.pat_c[0] + root, s, m.pat_lat)
+    dpole = (-v / root, 1.0, 0.0)
+    ddpole = (-m.pat_r * m.pat_r / (root * root * root), 0.0, 0.0)
+    tilt = m.pat_ratio * np.arcsin(-v / m.pat_r)
+    w = m.pat_ratio / root
+    dw = m.pat_ratio * v / (root * root * root)
+    return pole, dpole, ddpole, w, dw, np.cos(-tilt), np.sin(-tilt)
 
 
 @njit
-def pose(m, q):
-    """Both bodies' poses at coordinates q (7,) complex."""
-    R, p, E = tibia_pose(q, m.knee_centre)
-    pole, dpole, tilt, dtilt = patella_path(q[6], m.pat_c, m.pat_r, m.pat_ratio, m.pat_lat)
-    return Pose(R, p, E, pole, dpole, -dtilt, cmath.cos(-tilt), cmath.sin(-tilt))
+def patella_tilt(m, s):
+    """Patella tilt (rad, rotation about -z) at the pole height s (m)."""
+    return m.pat_ratio * np.arcsin((m.pat_c[1] - s) / m.pat_r)
 
 
 @njit
-def body_point(ps, body, r):
+def body_point(body, r, R, p, pole, ct, st):
     """Femur-frame position of the point r (3-tuple) fixed in body (FEMUR, TIBIA, PATELLA)."""
     if body == TIBIA:
-        R, p = ps.R, ps.p
-        return (p[0] + R[0] * r[0] + R[1] * r[1] + R[2] * r[2],
-                p[1] + R[3] * r[0] + R[4] * r[1] + R[5] * r[2],
+        return (p[0] + R[0] * r[0] + R[1] * r[1] + R[2] * r[2], p[1] + R[3] * r[0] + R[4] * r[1] + R[5] * r[2],
                 p[2] + R[6] * r[0] + R[7] * r[1] + R[8] * r[2])
     if body == PATELLA:
-        pl, ct, st = ps.pole, ps.ct, ps.st
-        return (pl[0] + ct * r[0] - st * r[1], pl[1] + st * r[0] + ct * r[1], pl[2] + r[2])
-    return (r[0] + 0j, r[1] + 0j, r[2] + 0j)
+        return (pole[0] + ct * r[0] - st * r[1], pole[1] + st * r[0] + ct * r[1], pole[2] + r[2])
+    return (r[0], r[1], r[2])
 
 
 @njit
-def patella_rate(ps, x):
-    """d(x)/ds of a femur-frame point x fixed to the patella: dpole + omega x (x - pole)."""
-    pl, dp, w = ps.pole, ps.dpole, ps.omega_z
-    return (dp[0] - w * (x[1] - pl[1]), dp[1] + w * (x[0] - pl[0]), dp[2])
+def patella_velocity(x, pole, dpole, w):
+    """dx/ds of the femur-frame point x fixed to the patella: dpole + w e_z x (x - pole)."""
+    return (dpole[0] - w * (x[1] - pole[1]), dpole[1] + w * (x[0] - pole[0]), dpole[2])
+
+
+@njit
+def point_motion(body, x, p, pole, dpole, ddpole, w, dw, e1, e2, G):
+    """dx/dq_j (3, 6) of the femur-frame point x fixed in body into G; returns d2x/ds2 (3-tuple) for a patella point."""
+    for i in range(3):
+        for j in range(6):
+            G[i, j] = 0.0
+    if body == TIBIA:
+        rx, ry, rz = x[0] - p[0], x[1] - p[1], x[2] - p[2]
+        G[0, 0], G[1, 0], G[2, 0] = e1[1] * rz - e1[2] * ry, e1[2] * rx - e1[0] * rz, e1[0] * ry - e1[1] * rx
+        G[0, 1], G[1, 1], G[2, 1] = e2[1] * rz - e2[2] * ry, e2[2] * rx - e2[0] * rz, e2[0] * ry - e2[1] * rx
+        G[0, 2], G[1, 3], G[2, 4] = 1.0, 1.0, 1.0
+    elif body == PATELLA:
+        dx, dy = x[0] - pole[0], x[1] - pole[1]
+        G[0, 5], G[1, 5], G[2, 5] = dpole[0] - w * dy, dpole[1] + w * dx, dpole[2]
+        return (ddpole[0] - dw * dy - w * w * dx, ddpole[1] + dw * dx - w * w * dy, ddpole[2])
+    return (0.0, 0.0, 0.0)
 
 
 @njit
@@ -107,7 +94,7 @@ def add_tibia_point_force_jacobian(jac, R, e1, e2, r, F, K):
     """Add to jac (6, 6) the derivative of a tibia-fixed point force's generalized force (E^T M, F) with respect to the
     free coordinates adduction, rotation and three translations (columns 0-4; the patella moves no tibia point).
 
-    Real arguments: R tibia orientation (9, row-major), e1/e2 adduction/rotation rate axes, r = point - tibia origin,
+    R tibia orientation (9, row-major), e1/e2 adduction/rotation rate axes, r = point - tibia origin,
     F = R f the force (femur frame), K = df/dt (9, row-major) the force's derivative in the tibia frame with respect to
     the point's tibia-frame position t = R^T r. The axis term d e2/d adduction . M is the caller's (it needs the total M).
     """

@@ -29,19 +29,23 @@ pressed into it, the meniscus is dragged against the horns. Horn attachments mea
 190-420 N/mm (Pina Pina et al., "Analysis of the efforts on the horns of the menisci of the human knee", HFSP J).
 The last solution is kept in the solve's data (mechanics.data.Data.men_shift) as the next solve's start.
 
-Written for real and complex arguments (the complex step): every branch is chosen on real parts and every
-operation is analytic (cmath.sqrt). Faces are culled per block (Packed.men_block: femur-frame bounding spheres
-of spatially sorted runs of Packed.men_order) at the real parts of the pose before any face is evaluated.
+Real arithmetic, with the derivatives: each face gives its force and K = df/dt (:func:`rim_face`); one walk over the
+faces per evaluation gives the rims' force, moment, stiffness and records (:func:`meniscus_contact`), after at most
+one inner solve of a mobile meniscus. Faces are culled per block (Packed.men_block: femur-frame bounding spheres of
+spatially sorted runs of Packed.men_order) in two steps: the blocks that may touch within RIM_MARGIN at the pose of
+the last scan are the candidates (the solve's mechanics.data.Data: men_cand, men_ref), kept while no face can have
+moved by RIM_MARGIN relative to its rim since (:func:`rim_candidates`); of those, each block is tested at the pose.
 """
 
 from __future__ import annotations
 
-import cmath
-
 import numpy as np
 
 from ..jit import njit
-from .kinematics import add_tibia_point_force_jacobian, tibia_pose
+from .contact import CAND_O, CAND_RHO, compartment_centroid
+from .data import N_MEN_REF  # noqa: F401  (Data.men_ref columns: MR_*)
+from .kinematics import add_tibia_point_force_jacobian
+from .ligaments import blankevoort_energy, blankevoort_force, tension_slope
 
 # Packed.men_geom columns, one row per compartment (SI units, tibia frame)
 MEN_CX, MEN_CZ = 0, 1            # m, centre at full extension
@@ -71,42 +75,20 @@ REC_AREA = 4                     # m2, loaded area
 REC_PEAK = 5                     # Pa, peak pressure
 REC_FACES = 6                    # faces in contact
 N_MEN_REC = 7
+# the rim's candidate blocks (Data.men_cand, men_ref): a block is a candidate if it may touch within RIM_MARGIN
+RIM_MARGIN = 1e-3                # m
+MR_VALID, MR_COUNT, MR_R0, MR_P0, MR_FLEX, MR_SHIFT, MR_SCANS = 0, 1, 2, 11, 14, 15, 18    # Data.men_ref columns
+
+
 
 
 @njit
 def rim_profile(u, w, s, hmax):
-    """Rim height h (m) and slope dh/du at u (m beyond the inner edge, float or complex; branches on u.real):
-    a quadratic foot over w, a line of slope s, a quadratic rounding over w to the flat top hmax (C1)."""
+    """Rim height h (m), slope dh/du and curvature d2h/du2 at u (m beyond the inner edge): a quadratic foot over w, a
+    line of slope s, a quadratic rounding over w to the flat top hmax (C1)."""
     length = hmax / s - w                    # the linear part, >= 0 (loader)
-    ur = u.real
-    if ur <= 0.0:
-        return 0.0 * u, 0.0 * u
-    if ur < w:
-        return 0.5 * s * u * u / w, s * u / w
-    if ur < w + length:
-        return s * (u - 0.5 * w), s + 0.0 * u
-    if ur < 2.0 * w + length:
-        v = 2.0 * w + length - u
-        return hmax - 0.5 * s * v * v / w, s * v / w
-    return hmax + 0.0 * u, 0.0 * u
-
-
-@njit
-def rim_weight(u, w):
-    """Smoothstep weight g (1) and dg/du (1/m) of the rim's inner edge, 0 at u <= 0, 1 at u >= w."""
-    ur = u.real
-    if ur <= 0.0:
-        return 0.0 * u, 0.0 * u
-    if ur >= w:
-        return 1.0 + 0.0 * u, 0.0 * u
-    v = u / w
-    return v * v * (3.0 - 2.0 * v), 6.0 * v * (1.0 - v) / w
-
-
-@njit
-def rim_profile_jet(u, w, s, hmax):
-    """rim_profile at real u > 0 with the curvature: h, dh/du, d2h/du2."""
-    length = hmax / s - w
+    if u <= 0.0:
+        return 0.0, 0.0, 0.0
     if u < w:
         return 0.5 * s * u * u / w, s * u / w, s / w
     if u < w + length:
@@ -118,8 +100,10 @@ def rim_profile_jet(u, w, s, hmax):
 
 
 @njit
-def rim_weight_jet(u, w):
-    """rim_weight at real u > 0 with the curvature: g, dg/du, d2g/du2."""
+def rim_weight(u, w):
+    """Smoothstep weight g (1), dg/du (1/m) and d2g/du2 of the rim's inner edge, 0 at u <= 0, 1 at u >= w."""
+    if u <= 0.0:
+        return 0.0, 0.0, 0.0
     if u >= w:
         return 1.0, 0.0, 0.0
     v = u / w
@@ -127,10 +111,12 @@ def rim_weight_jet(u, w):
 
 
 @njit
-def rim_face_jet(geom, n, offset, flexion, t, area):
-    """:func:`rim_face` in real arithmetic at the real face centre t (3 floats, tibia frame) with the force's derivative
-    K = d f / d t (the energy's Hessian, 9-tuple row-major, N/m): the complex step's first order, f(t + i e) = f + i K e,
-    exact to round-off, without complex arithmetic. Returns (engaged, force (3), K (9), compression d (m), weight g)."""
+def rim_face(geom, n, offset, flexion, t, area):
+    """One face on one rim. geom: the compartment's Packed.men_geom row (tuple); n: plane normal (3-tuple, tibia
+    frame); offset: plane offset (m); flexion (rad); t: face centre (3-tuple, tibia frame, the rim's displacement
+    removed); area (m2). Returns (engaged, force on the tibia f (3, tibia frame, N), K = df/dt (the energy's Hessian,
+    9-tuple row-major, N/m), compression d (m), weight g); engaged = False (and zeros) when the face does not touch.
+    The face's energy is 1/2 k_m A g d^2."""
     cx = geom[MEN_CX] + flexion * geom[MEN_DCX]
     cz = geom[MEN_CZ] + flexion * geom[MEN_DCZ]
     kappa = geom[MEN_KAPPA]
@@ -144,11 +130,11 @@ def rim_face_jet(geom, n, offset, flexion, t, area):
     if u <= 0.0:
         return False, zero3, zero9, 0.0, 0.0
     y = n[0] * t[0] + n[1] * t[1] + n[2] * t[2] - offset
-    h, dh, ddh = rim_profile_jet(u, w, geom[MEN_SLOPE], geom[MEN_HEIGHT])
+    h, dh, ddh = rim_profile(u, w, geom[MEN_SLOPE], geom[MEN_HEIGHT])
     d = h - y
     if d <= 0.0:
         return False, zero3, zero9, 0.0, 0.0
-    g, dg, ddg = rim_weight_jet(u, w)
+    g, dg, ddg = rim_weight(u, w)
     ka = geom[MEN_K] * area
     a0, a2 = dx / r, k2 * dz / r                        # grad u = (a0, 0, a2)
     A = 0.5 * dg * d * d + g * d * dh                   # coefficient of grad u in f / ka
@@ -172,37 +158,6 @@ def rim_face_jet(geom, n, offset, flexion, t, area):
          ka * (au[2] * ga[0] + A * hu[6] - n[2] * gb[0]), ka * (au[2] * ga[1] + A * hu[7] - n[2] * gb[1]),
          ka * (au[2] * ga[2] + A * hu[8] - n[2] * gb[2]))
     return True, f, K, d, g
-
-
-@njit
-def rim_face(geom, n, offset, flexion, t, area):
-    """One face on one rim. geom: the compartment's Packed.men_geom row; n: plane normal (3-tuple, tibia frame);
-    offset: plane offset (m); flexion (rad); t: face centre (complex 3-tuple, tibia frame); area (m2).
-
-    Returns (engaged, energy J, force on the tibia (3 complex, tibia frame, N), compression d (m), weight g):
-    engaged = False (and zeros) when the face does not touch the rim at the real parts."""
-    z = 0j
-    cx = geom[MEN_CX] + flexion * geom[MEN_DCX]
-    cz = geom[MEN_CZ] + flexion * geom[MEN_DCZ]
-    kappa = geom[MEN_KAPPA]
-    w = geom[MEN_WIDTH]
-    dx, dz = t[0] - cx, t[2] - cz
-    r = cmath.sqrt(dx * dx + kappa * kappa * dz * dz)
-    u = r - geom[MEN_RIN]
-    if u.real <= 0.0:
-        return False, z, (z, z, z), z, z
-    y = n[0] * t[0] + n[1] * t[1] + n[2] * t[2] - offset
-    h, dh = rim_profile(u, w, geom[MEN_SLOPE], geom[MEN_HEIGHT])
-    d = h - y
-    if d.real <= 0.0:
-        return False, z, (z, z, z), z, z
-    g, dg = rim_weight(u, w)
-    ka = geom[MEN_K] * area
-    radial = ka * (0.5 * dg * d * d + g * d * dh)      # coefficient of grad u
-    normal = ka * g * d
-    ux, uz = dx / r, kappa * kappa * dz / r            # grad u (in the tibia x, z)
-    f = (radial * ux - normal * n[0], -normal * n[1], radial * uz - normal * n[2])
-    return True, 0.5 * ka * g * d * d, f, d, g
 
 
 @njit
@@ -242,55 +197,21 @@ def plane_shift(n, mx, mz):
 @njit
 def horn_energy(kh, slack, mx, mz):
     """Horn attachments of a mobile meniscus displaced by (mx, mz) (m, tibia x, z): energy (J), gradient (2, N) and
-    Hessian (xx, xz, zz; N/m). Radial law in s = |(mx, mz)|: stiffness HORN_FLOOR kh from zero, plus the toe region
-    of the ligaments (force kh s^2 / (2 slack) up to s = slack, then kh (s - slack / 2)), so that the meniscus travels
-    almost freely over its slack and is then held at kh."""
+    Hessian (xx, xz, zz; N/m). Radial law in s = |(mx, mz)|: stiffness HORN_FLOOR kh from zero, plus the Blankevoort
+    law of the ligaments in the displacement (strain s, transition strain slack, stiffness kh: force kh s^2 / (2 slack)
+    up to s = slack, then kh (s - slack / 2)), so that the meniscus travels almost freely over its slack and is then
+    held at kh."""
     k0 = HORN_FLOOR * kh
     sq = mx * mx + mz * mz
     sd = np.sqrt(sq)
-    if slack <= 0.0:
-        e, de, dde = 0.5 * kh * sq, kh * sd, kh
-    elif sd <= slack:
-        e, de, dde = kh * sd * sq / (6.0 * slack), 0.5 * kh * sq / slack, kh * sd / slack
-    else:
-        e, de, dde = kh * (0.5 * sq - 0.5 * slack * sd + slack * slack / 6.0), kh * (sd - 0.5 * slack), kh
-    e += 0.5 * k0 * sq
-    de += k0 * sd
-    dde += k0
+    e = blankevoort_energy(sd, kh, slack, 1.0) + 0.5 * k0 * sq
+    de = blankevoort_force(sd, kh, slack) + k0 * sd
+    dde = (tension_slope(sd, kh, slack) if sd > 0.0 else (kh if slack <= 0.0 else 0.0)) + k0
     if sd < 1e-15:
         return e, 0.0, 0.0, dde, 0.0, dde
     ux, uz = mx / sd, mz / sd
     c = de / sd                                        # tangential stiffness
     return e, de * ux, de * uz, dde * ux * ux + c * (1.0 - ux * ux), (dde - c) * ux * uz, dde * uz * uz + c * (1.0 - uz * uz)
-
-
-@njit
-def rim_pass(m, ci, geom, n, offset, fl, R, p, sx, sy, sz):
-    """One real pass over compartment ci's faces with its rim displaced by (sx, sy, sz) along its plane (tibia frame):
-    (energy J, sum of the face forces on the tibia S (3, tibia frame, N), sum of their K = df/dt (9, N/m))."""
-    # t - s = R^T (c - p - R s): the blocks are culled at the shifted tibia origin
-    ps = (p[0] + R[0] * sx + R[1] * sy + R[2] * sz, p[1] + R[3] * sx + R[4] * sy + R[5] * sz, p[2] + R[6] * sx + R[7] * sy + R[8] * sz)
-    v = 0.0
-    S0, S1, S2 = 0.0, 0.0, 0.0
-    K = np.zeros(9)
-    blocks = m.men_block
-    for b in range(blocks.shape[0]):
-        if int(blocks[b, BLK_COMP]) != ci:
-            continue
-        if not block_may_touch(geom, n, offset, fl, R, ps, (blocks[b, BLK_X], blocks[b, BLK_Y], blocks[b, BLK_Z]), blocks[b, BLK_R]):
-            continue
-        for k in range(int(blocks[b, BLK_START]), int(blocks[b, BLK_STOP])):
-            i = m.men_order[k]
-            rx, ry, rz = m.face_centre[i, 0] - ps[0], m.face_centre[i, 1] - ps[1], m.face_centre[i, 2] - ps[2]
-            t = (R[0] * rx + R[3] * ry + R[6] * rz, R[1] * rx + R[4] * ry + R[7] * rz, R[2] * rx + R[5] * ry + R[8] * rz)
-            ok, f, Kf, d, g = rim_face_jet(geom, n, offset, fl, t, m.face_area[i])
-            if not ok:
-                continue
-            v += 0.5 * geom[MEN_K] * m.face_area[i] * g * d * d
-            S0, S1, S2 = S0 + f[0], S1 + f[1], S2 + f[2]
-            for j in range(9):
-                K[j] += Kf[j]
-    return v, (S0, S1, S2), K
 
 
 @njit
@@ -312,7 +233,7 @@ def mobile_solve(m, d, ci, geom, n, offset, fl, R, p):
     px, pz = -n[0] / n[1], -n[2] / n[1]
     mx, mz = d.men_shift[ci, 0], d.men_shift[ci, 1]
     s3 = plane_shift(n, mx, mz)
-    v, S, K = rim_pass(m, ci, geom, n, offset, fl, R, p, s3[0], s3[1], s3[2])
+    v, S, K = rim_pass(m, d, ci, geom, n, offset, fl, R, p, s3[0], s3[1], s3[2])
     eh, gx, gz, hxx, hxz, hzz = horn_energy(kh, slack, mx, mz)
     energy = v + eh
     for _ in range(MOBILE_ITER):
@@ -336,7 +257,7 @@ def mobile_solve(m, d, ci, geom, n, offset, fl, R, p):
         for _h in range(30):
             nx, nz = mx + d0, mz + d1
             s3 = plane_shift(n, nx, nz)
-            v2, S2, K2 = rim_pass(m, ci, geom, n, offset, fl, R, p, s3[0], s3[1], s3[2])
+            v2, S2, K2 = rim_pass(m, d, ci, geom, n, offset, fl, R, p, s3[0], s3[1], s3[2])
             eh2, gx2, gz2, hxx2, hxz2, hzz2 = horn_energy(kh, slack, nx, nz)
             # near the minimum the energy cannot resolve the step: a small Newton step is taken as it is
             if v2 + eh2 <= energy or (newton and step < 1e-6) or step < MOBILE_TOL:
@@ -352,133 +273,6 @@ def mobile_solve(m, d, ci, geom, n, offset, fl, R, p):
     d.men_shift[ci, 0], d.men_shift[ci, 1] = mx, mz
     a, b, c = reduced_hessian(K, px, pz, hxx, hxz, hzz)
     return mx, mz, a, b, c
-
-
-@njit
-def meniscus_contact(m, d, R, pt, flexion, record, out_men):
-    """Force and moment (femur frame, about the tibia origin pt) of the meniscal rims on the tibia at the pose
-    R (9 complex), pt (3 complex), flexion (rad, complex); zeros when the model has none (Packed.men_on = 0).
-    Records per compartment into out_men (2, N_MEN_REC) when ``record``.
-
-    Kind "mobile" (men_on = 2): each rim first slides along its plane to its equilibrium m* (:func:`mobile_solve`, real
-    parts); the force is the rim's at m* (the horns act on the meniscus only). The complex step's imaginary part adds
-    the meniscus's own response, dm = H^-1 P^T sum K e (implicit function theorem on d(energy)/dm = 0)."""
-    fx, fy, fz, mx, my, mz = 0j, 0j, 0j, 0j, 0j, 0j
-    if m.men_on == 0:
-        return fx, fy, fz, mx, my, mz
-    Rr = (R[0].real, R[1].real, R[2].real, R[3].real, R[4].real, R[5].real, R[6].real, R[7].real, R[8].real)
-    pr = (pt[0].real, pt[1].real, pt[2].real)
-    fl = flexion.real
-    # per compartment: the rim's numbers and its plane as tuples (no array views in the loop)
-    geoms = (law_tuple(m.men_geom[0]), law_tuple(m.men_geom[1]))
-    pn = m.plane_normal
-    normals = ((pn[0, 0], pn[0, 1], pn[0, 2]), (pn[1, 0], pn[1, 1], pn[1, 2]))
-    mobile = m.men_on == 2
-    imaginary = flexion.imag != 0.0
-    for k in range(9):
-        imaginary = imaginary or R[k].imag != 0.0
-    for k in range(3):
-        imaginary = imaginary or pt[k].imag != 0.0
-    blocks = m.men_block
-    for ci in range(2):
-        geom, n, offset = geoms[ci], normals[ci], m.plane_offset[ci]
-        s3 = (0.0, 0.0, 0.0)
-        dmx, dmz = 0.0, 0.0
-        px, pz = -n[0] / n[1], -n[2] / n[1]
-        if mobile:
-            smx, smz, ha, hb, hc = mobile_solve(m, d, ci, geom, n, offset, fl, Rr, pr)
-            s3 = plane_shift(n, smx, smz)
-        ps = (pr[0] + Rr[0] * s3[0] + Rr[1] * s3[1] + Rr[2] * s3[2], pr[1] + Rr[3] * s3[0] + Rr[4] * s3[1] + Rr[5] * s3[2],
-              pr[2] + Rr[6] * s3[0] + Rr[7] * s3[1] + Rr[8] * s3[2])
-        for sweep in range(2):
-            if sweep == 0 and not (mobile and imaginary):
-                continue
-            KE0, KE1, KE2 = 0.0, 0.0, 0.0
-            for b in range(blocks.shape[0]):
-                if int(blocks[b, BLK_COMP]) != ci:
-                    continue
-                if not block_may_touch(geom, n, offset, fl, Rr, ps, (blocks[b, BLK_X], blocks[b, BLK_Y], blocks[b, BLK_Z]), blocks[b, BLK_R]):
-                    continue
-                for k in range(int(blocks[b, BLK_START]), int(blocks[b, BLK_STOP])):
-                    i = m.men_order[k]
-                    sx, sy, sz = m.face_centre[i, 0] - ps[0], m.face_centre[i, 1] - ps[1], m.face_centre[i, 2] - ps[2]
-                    tr = (Rr[0] * sx + Rr[3] * sy + Rr[6] * sz, Rr[1] * sx + Rr[4] * sy + Rr[7] * sz, Rr[2] * sx + Rr[5] * sy + Rr[8] * sz)
-                    ok, fr, K, dep, g = rim_face_jet(geom, n, offset, fl, tr, m.face_area[i])
-                    if not ok:
-                        continue
-                    rx, ry, rz = m.face_centre[i, 0] - pt[0], m.face_centre[i, 1] - pt[1], m.face_centre[i, 2] - pt[2]
-                    t = (R[0] * rx + R[3] * ry + R[6] * rz, R[1] * rx + R[4] * ry + R[7] * rz, R[2] * rx + R[5] * ry + R[8] * rz)
-                    # the complex step's imaginary part of t, the centre's travel with a complex flexion included
-                    e0 = t[0].imag - flexion.imag * geom[MEN_DCX]
-                    e1 = t[1].imag
-                    e2 = t[2].imag - flexion.imag * geom[MEN_DCZ]
-                    if sweep == 0:
-                        KE0 += K[0] * e0 + K[1] * e1 + K[2] * e2
-                        KE1 += K[3] * e0 + K[4] * e1 + K[5] * e2
-                        KE2 += K[6] * e0 + K[7] * e1 + K[8] * e2
-                        continue
-                    # the meniscus's own response moves the face relative to the rim by -P dm
-                    e0, e1, e2 = e0 - dmx, e1 - (px * dmx + pz * dmz), e2 - dmz
-                    f = (complex(fr[0], K[0] * e0 + K[1] * e1 + K[2] * e2), complex(fr[1], K[3] * e0 + K[4] * e1 + K[5] * e2),
-                         complex(fr[2], K[6] * e0 + K[7] * e1 + K[8] * e2))
-                    if record:
-                        fn = geom[MEN_K] * m.face_area[i] * g * dep
-                        out_men[ci, REC_FORCE] += fn
-                        # the face centre moved onto the rim surface along the plane normal, in the tibia frame
-                        out_men[ci, REC_COP_X] += fn * (tr[0] + dep * n[0] + s3[0])
-                        out_men[ci, REC_COP_Y] += fn * (tr[1] + dep * n[1] + s3[1])
-                        out_men[ci, REC_COP_Z] += fn * (tr[2] + dep * n[2] + s3[2])
-                        out_men[ci, REC_AREA] += m.face_area[i]
-                        out_men[ci, REC_PEAK] = max(out_men[ci, REC_PEAK], geom[MEN_K] * g * dep)
-                        out_men[ci, REC_FACES] += 1.0
-                    # tibia frame -> femur frame
-                    gx = R[0] * f[0] + R[1] * f[1] + R[2] * f[2]
-                    gy = R[3] * f[0] + R[4] * f[1] + R[5] * f[2]
-                    gz = R[6] * f[0] + R[7] * f[1] + R[8] * f[2]
-                    fx += gx
-                    fy += gy
-                    fz += gz
-                    mx += ry * gz - rz * gy
-                    my += rz * gx - rx * gz
-                    mz += rx * gy - ry * gx
-            if sweep == 0:
-                # H dm = P^T sum K e
-                r0, r1 = KE0 + px * KE1, KE2 + pz * KE1
-                det = ha * hc - hb * hb
-                dmx, dmz = (hc * r0 - hb * r1) / det, (ha * r1 - hb * r0) / det
-    return fx, fy, fz, mx, my, mz
-
-
-@njit
-def meniscus_energy(m, d, R, pt, flexion):
-    """Elastic energy (J) of the meniscal rims at the pose (complex; for Q = -dV/dq checks): every face scanned; a mobile
-    meniscus at its equilibrium displacement (solved at the real parts), with its horns' energy."""
-    v = 0j
-    if m.men_on == 0:
-        return v
-    shifts = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
-    if m.men_on == 2:
-        Rr = (R[0].real, R[1].real, R[2].real, R[3].real, R[4].real, R[5].real, R[6].real, R[7].real, R[8].real)
-        pr = (pt[0].real, pt[1].real, pt[2].real)
-        pn = m.plane_normal
-        s = []
-        for ci in range(2):
-            geom = law_tuple(m.men_geom[ci])
-            n = (pn[ci, 0], pn[ci, 1], pn[ci, 2])
-            smx, smz, _, _, _ = mobile_solve(m, d, ci, geom, n, m.plane_offset[ci], flexion.real, Rr, pr)
-            v += horn_energy(geom[MEN_KH], geom[MEN_SLACK], smx, smz)[0]
-            s.append(plane_shift(n, smx, smz))
-        shifts = (s[0], s[1])
-    for i in range(m.face_area.shape[0]):
-        ci = m.face_comp[i]
-        sh = shifts[ci]
-        rx, ry, rz = m.face_centre[i, 0] - pt[0], m.face_centre[i, 1] - pt[1], m.face_centre[i, 2] - pt[2]
-        t = (R[0] * rx + R[3] * ry + R[6] * rz - sh[0], R[1] * rx + R[4] * ry + R[7] * rz - sh[1], R[2] * rx + R[5] * ry + R[8] * rz - sh[2])
-        n = (m.plane_normal[ci, 0], m.plane_normal[ci, 1], m.plane_normal[ci, 2])
-        ok, e, _, _, _ = rim_face(m.men_geom[ci], n, m.plane_offset[ci], flexion, t, m.face_area[i])
-        if ok:
-            v += e
-    return v
 
 
 def face_blocks(face_centre, face_comp, size=16):
@@ -509,93 +303,176 @@ def face_blocks(face_centre, face_comp, size=16):
 
 
 @njit
-def meniscus_jacobian(m, d, q, jac):
-    """Add the meniscal rims' part of d(residual)/d(q[1:7]) at the real pose q (7,) to jac (6,6), analytic, in one real
-    pass (the complex step of :func:`meniscus_contact` through the assembly costs six): per face r = c - p, t = R^T r,
-    tibia-frame force f(t) with K = df/dt (:func:`rim_face_jet`), F = R f, M = r x F; dt/dq_j = -R^T (e_j x r) for the
-    rotations (dF gains e_j x F), -R^T u_k for the translations (dM gains -u_k x F); Q = (E^T M, F). The same numbers
-    as the complex step, for a caller that leaves the rims out of its complex passes.
+def rim_motion(m, d, ci, geom, fl, R, p, s3):
+    """Upper bound (m) of how far any face of compartment ci has moved relative to its rim (its position t - s3 and its
+    position relative to the rim's centre c(flexion)) since the candidates' pose (Data.men_ref); inf without one.
+    t - t0 = (R - R0)^T (x - o) + (R^T (o - p) - R0^T (o - p0)) for a face at x (|x - o| <= rho, o the compartment's
+    centroid), |R - R0|_2 = |R - R0|_F / sqrt(2) for rotations."""
+    ref = d.men_ref
+    if ref[ci, MR_VALID] == 0.0:
+        return np.inf
+    cr = d.cand_ref
+    o = (cr[ci, CAND_O], cr[ci, CAND_O + 1], cr[ci, CAND_O + 2])
+    dr = 0.0
+    for k in range(9):
+        dr += (R[k] - ref[ci, MR_R0 + k]) ** 2
+    a0, a1, a2 = o[0] - p[0], o[1] - p[1], o[2] - p[2]
+    b0, b1, b2 = o[0] - ref[ci, MR_P0], o[1] - ref[ci, MR_P0 + 1], o[2] - ref[ci, MR_P0 + 2]
+    R0 = ref[ci, MR_R0:MR_R0 + 9]
+    e0 = (R[0] * a0 + R[3] * a1 + R[6] * a2) - (R0[0] * b0 + R0[3] * b1 + R0[6] * b2)
+    e1 = (R[1] * a0 + R[4] * a1 + R[7] * a2) - (R0[1] * b0 + R0[4] * b1 + R0[7] * b2)
+    e2 = (R[2] * a0 + R[5] * a1 + R[8] * a2) - (R0[2] * b0 + R0[5] * b1 + R0[8] * b2)
+    ds0, ds1, ds2 = s3[0] - ref[ci, MR_SHIFT], s3[1] - ref[ci, MR_SHIFT + 1], s3[2] - ref[ci, MR_SHIFT + 2]
+    centre = abs(fl - ref[ci, MR_FLEX]) * np.sqrt(geom[MEN_DCX] ** 2 + geom[MEN_DCZ] ** 2)
+    return (np.sqrt(0.5 * dr) * cr[ci, CAND_RHO] + np.sqrt(e0 * e0 + e1 * e1 + e2 * e2) + np.sqrt(ds0 * ds0 + ds1 * ds1 + ds2 * ds2)
+            + centre) * (1.0 + 1e-9) + 1e-12
 
-    A mobile meniscus (men_on = 2) adds its response to the pose, the Schur complement of the energy in (q, m):
-    dQ/dq += -B H^-1 P^T A, with A_j = sum K dt/dq_j, B the generalized force of the face forces K P per unit
-    meniscus displacement, H the reduced Hessian of :func:`mobile_solve` (meniscus at its stored solution)."""
+
+@njit
+def rim_candidates(m, d, ci, geom, n, offset, fl, R, p, s3, rescan):
+    """The blocks of compartment ci to walk at the pose (R, p, flexion fl) with the rim displaced by s3 (tibia frame):
+    (count, use_cache). use_cache: Data.men_cand[ci, :count], the candidates, hold every block that can touch here;
+    else every block is to be walked. With ``rescan`` the candidates are rebuilt here when they do not hold."""
+    if rim_motion(m, d, ci, geom, fl, R, p, s3) < 0.999 * RIM_MARGIN:
+        return int(d.men_ref[ci, MR_COUNT]), True
+    if not rescan:
+        return 0, False
+    compartment_centroid(m, d, ci)
+    ps = (p[0] + R[0] * s3[0] + R[1] * s3[1] + R[2] * s3[2], p[1] + R[3] * s3[0] + R[4] * s3[1] + R[5] * s3[2],
+          p[2] + R[6] * s3[0] + R[7] * s3[1] + R[8] * s3[2])
+    blocks = m.men_block
+    count = 0
+    for b in range(blocks.shape[0]):
+        if int(blocks[b, BLK_COMP]) != ci:
+            continue
+        if block_may_touch(geom, n, offset, fl, R, ps, (blocks[b, BLK_X], blocks[b, BLK_Y], blocks[b, BLK_Z]), blocks[b, BLK_R] + RIM_MARGIN):
+            d.men_cand[ci, count] = b
+            count += 1
+    ref = d.men_ref
+    for k in range(9):
+        ref[ci, MR_R0 + k] = R[k]
+    ref[ci, MR_P0], ref[ci, MR_P0 + 1], ref[ci, MR_P0 + 2] = p[0], p[1], p[2]
+    ref[ci, MR_SHIFT], ref[ci, MR_SHIFT + 1], ref[ci, MR_SHIFT + 2] = s3[0], s3[1], s3[2]
+    ref[ci, MR_FLEX], ref[ci, MR_COUNT], ref[ci, MR_VALID] = fl, count, 1.0
+    ref[ci, MR_SCANS] += 1.0
+    return count, True
+
+
+@njit
+def walked_block(m, d, ci, k, cached):
+    """Block k of the walk over compartment ci (a candidate, or any block of the model when not cached); -1: another
+    compartment's."""
+    b = d.men_cand[ci, k] if cached else k
+    return b if int(m.men_block[b, BLK_COMP]) == ci else -1
+
+
+@njit
+def rim_pass(m, d, ci, geom, n, offset, fl, R, p, sx, sy, sz):
+    """One real pass over compartment ci's faces with its rim displaced by (sx, sy, sz) along its plane (tibia frame):
+    (energy J, sum of the face forces on the tibia S (3, tibia frame, N), sum of their K = df/dt (9, N/m))."""
+    # t - s = R^T (c - p - R s): the blocks are culled at the shifted tibia origin
+    ps = (p[0] + R[0] * sx + R[1] * sy + R[2] * sz, p[1] + R[3] * sx + R[4] * sy + R[5] * sz, p[2] + R[6] * sx + R[7] * sy + R[8] * sz)
+    v = 0.0
+    S0, S1, S2 = 0.0, 0.0, 0.0
+    K = np.zeros(9)
+    blocks = m.men_block
+    count, cached = rim_candidates(m, d, ci, geom, n, offset, fl, R, p, (sx, sy, sz), False)
+    for kb in range(count if cached else blocks.shape[0]):
+        b = walked_block(m, d, ci, kb, cached)
+        if b < 0 or not block_may_touch(geom, n, offset, fl, R, ps, (blocks[b, BLK_X], blocks[b, BLK_Y], blocks[b, BLK_Z]), blocks[b, BLK_R]):
+            continue
+        for k in range(int(blocks[b, BLK_START]), int(blocks[b, BLK_STOP])):
+            i = m.men_order[k]
+            rx, ry, rz = m.face_centre[i, 0] - ps[0], m.face_centre[i, 1] - ps[1], m.face_centre[i, 2] - ps[2]
+            t = (R[0] * rx + R[3] * ry + R[6] * rz, R[1] * rx + R[4] * ry + R[7] * rz, R[2] * rx + R[5] * ry + R[8] * rz)
+            ok, f, Kf, dep, g = rim_face(geom, n, offset, fl, t, m.face_area[i])
+            if not ok:
+                continue
+            v += 0.5 * geom[MEN_K] * m.face_area[i] * g * dep * dep
+            S0, S1, S2 = S0 + f[0], S1 + f[1], S2 + f[2]
+            for j in range(9):
+                K[j] += Kf[j]
+    return v, (S0, S1, S2), K
+
+
+@njit
+def meniscus_contact(m, d, R, p, e1, e2, fl, want, acc, jac, out_men):
+    """The meniscal rims' force and moment on the tibia (femur frame, about its origin p) added to acc[0:6], and, if
+    ``want``, their part of d(residual)/d(q[1:7]) added to jac (6, 6) (without the axis term d e2/d adduction . M, which
+    the assembly adds for the total moment), in one walk over the faces; records per compartment into out_men
+    (2, N_MEN_REC) unless it is empty. Nothing when the model has none (Packed.men_on = 0). R, p, e1, e2: the tibia
+    pose (mechanics.kinematics.tibia_pose), fl the flexion (rad).
+
+    Per face r = c - p, t = R^T r, tibia-frame force f(t) with K = df/dt (:func:`rim_face`), F = R f, M = r x F;
+    dt/dq_j = -R^T (e_j x r) for the rotations (dF gains e_j x F), -R^T u_k for the translations (dM gains -u_k x F);
+    Q = (E^T M, F). Kind "mobile" (men_on = 2): each rim first slides along its plane to its equilibrium m*
+    (:func:`mobile_solve`); the force is the rim's at m* (the horns act on the meniscus only), and its derivative adds
+    the meniscus's response, the Schur complement of the energy in (q, m): dQ/dq += -B H^-1 P^T A, with
+    A_j = sum K dt/dq_j, B the generalized force of the face forces K P per unit meniscus displacement, H the reduced
+    Hessian of :func:`mobile_solve`."""
     if m.men_on == 0:
         return
-    Rc, pc, Ec = tibia_pose(q.astype(np.complex128), m.knee_centre)
-    R = (Rc[0].real, Rc[1].real, Rc[2].real, Rc[3].real, Rc[4].real, Rc[5].real, Rc[6].real, Rc[7].real, Rc[8].real)
-    p = (pc[0].real, pc[1].real, pc[2].real)
-    e1 = (Ec[1].real, Ec[4].real, Ec[7].real)       # adduction rate axis (femur frame)
-    e2 = (Ec[2].real, Ec[5].real, Ec[8].real)       # internal-rotation rate axis
-    fl = q[0]
+    record = out_men.shape[0] > 0
     geoms = (law_tuple(m.men_geom[0]), law_tuple(m.men_geom[1]))
     pn = m.plane_normal
     normals = ((pn[0, 0], pn[0, 1], pn[0, 2]), (pn[1, 0], pn[1, 1], pn[1, 2]))
     mobile = m.men_on == 2
     blocks = m.men_block
-    mcx, mcy, mcz = 0.0, 0.0, 0.0
+    fx, fy, fz, mcx, mcy, mcz = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
     A = np.zeros((3, 5))
     B = np.zeros((5, 2))
     for ci in range(2):
         geom, n, offset = geoms[ci], normals[ci], m.plane_offset[ci]
         s3 = (0.0, 0.0, 0.0)
         px, pz = -n[0] / n[1], -n[2] / n[1]
+        ha, hb, hc = 0.0, 0.0, 0.0
         if mobile:
+            # the candidates at the inner solve's start, then the solve
+            rim_candidates(m, d, ci, geom, n, offset, fl, R, p, plane_shift(n, d.men_shift[ci, 0], d.men_shift[ci, 1]), True)
             smx, smz, ha, hb, hc = mobile_solve(m, d, ci, geom, n, offset, fl, R, p)
             s3 = plane_shift(n, smx, smz)
             A[:, :] = 0.0
             B[:, :] = 0.0
         ps = (p[0] + R[0] * s3[0] + R[1] * s3[1] + R[2] * s3[2], p[1] + R[3] * s3[0] + R[4] * s3[1] + R[5] * s3[2],
               p[2] + R[6] * s3[0] + R[7] * s3[1] + R[8] * s3[2])
-        for b in range(blocks.shape[0]):
-            if int(blocks[b, BLK_COMP]) != ci:
-                continue
-            if not block_may_touch(geom, n, offset, fl, R, ps, (blocks[b, BLK_X], blocks[b, BLK_Y], blocks[b, BLK_Z]), blocks[b, BLK_R]):
+        count, cached = rim_candidates(m, d, ci, geom, n, offset, fl, R, p, s3, True)
+        for kb in range(count if cached else blocks.shape[0]):
+            b = walked_block(m, d, ci, kb, cached)
+            if b < 0 or not block_may_touch(geom, n, offset, fl, R, ps, (blocks[b, BLK_X], blocks[b, BLK_Y], blocks[b, BLK_Z]), blocks[b, BLK_R]):
                 continue
             for k in range(int(blocks[b, BLK_START]), int(blocks[b, BLK_STOP])):
                 i = m.men_order[k]
                 sx, sy, sz = m.face_centre[i, 0] - ps[0], m.face_centre[i, 1] - ps[1], m.face_centre[i, 2] - ps[2]
                 t = (R[0] * sx + R[3] * sy + R[6] * sz, R[1] * sx + R[4] * sy + R[7] * sz, R[2] * sx + R[5] * sy + R[8] * sz)
-                ok, f, K, _, _ = rim_face_jet(geom, n, offset, fl, t, m.face_area[i])
+                ok, f, K, dep, g = rim_face(geom, n, offset, fl, t, m.face_area[i])
                 if not ok:
                     continue
+                if record:
+                    fn = geom[MEN_K] * m.face_area[i] * g * dep
+                    out_men[ci, REC_FORCE] += fn
+                    # the face centre moved onto the rim surface along the plane normal, in the tibia frame
+                    out_men[ci, REC_COP_X] += fn * (t[0] + dep * n[0] + s3[0])
+                    out_men[ci, REC_COP_Y] += fn * (t[1] + dep * n[1] + s3[1])
+                    out_men[ci, REC_COP_Z] += fn * (t[2] + dep * n[2] + s3[2])
+                    out_men[ci, REC_AREA] += m.face_area[i]
+                    out_men[ci, REC_PEAK] = max(out_men[ci, REC_PEAK], geom[MEN_K] * g * dep)
+                    out_men[ci, REC_FACES] += 1.0
                 rx, ry, rz = m.face_centre[i, 0] - p[0], m.face_centre[i, 1] - p[1], m.face_centre[i, 2] - p[2]
                 Fx = R[0] * f[0] + R[1] * f[1] + R[2] * f[2]
                 Fy = R[3] * f[0] + R[4] * f[1] + R[5] * f[2]
                 Fz = R[6] * f[0] + R[7] * f[1] + R[8] * f[2]
+                fx += Fx
+                fy += Fy
+                fz += Fz
                 mcx += ry * Fz - rz * Fy
                 mcy += rz * Fx - rx * Fz
                 mcz += rx * Fy - ry * Fx
-                add_tibia_point_force_jacobian(jac, R, e1, e2, (rx, ry, rz), (Fx, Fy, Fz), K)
-                if not mobile:
+                if not want:
                     continue
-                for j in range(5):
-                    if j < 2:
-                        e = e1 if j == 0 else e2
-                        vx, vy, vz = e[1] * rz - e[2] * ry, e[2] * rx - e[0] * rz, e[0] * ry - e[1] * rx
-                    else:
-                        vx, vy, vz = 1.0 if j == 2 else 0.0, 1.0 if j == 3 else 0.0, 1.0 if j == 4 else 0.0
-                    dtx = -(R[0] * vx + R[3] * vy + R[6] * vz)
-                    dty = -(R[1] * vx + R[4] * vy + R[7] * vz)
-                    dtz = -(R[2] * vx + R[5] * vy + R[8] * vz)
-                    A[0, j] += K[0] * dtx + K[1] * dty + K[2] * dtz
-                    A[1, j] += K[3] * dtx + K[4] * dty + K[5] * dtz
-                    A[2, j] += K[6] * dtx + K[7] * dty + K[8] * dtz
-                for c in range(2):
-                    # df = K P[:, c], F = R df, M = r x F
-                    ux, uy, uz = (1.0, px, 0.0) if c == 0 else (0.0, pz, 1.0)
-                    dfx = K[0] * ux + K[1] * uy + K[2] * uz
-                    dfy = K[3] * ux + K[4] * uy + K[5] * uz
-                    dfz = K[6] * ux + K[7] * uy + K[8] * uz
-                    dFx = R[0] * dfx + R[1] * dfy + R[2] * dfz
-                    dFy = R[3] * dfx + R[4] * dfy + R[5] * dfz
-                    dFz = R[6] * dfx + R[7] * dfy + R[8] * dfz
-                    dMx, dMy, dMz = ry * dFz - rz * dFy, rz * dFx - rx * dFz, rx * dFy - ry * dFx
-                    B[0, c] += e1[0] * dMx + e1[1] * dMy + e1[2] * dMz
-                    B[1, c] += e2[0] * dMx + e2[1] * dMy + e2[2] * dMz
-                    B[2, c] += dFx
-                    B[3, c] += dFy
-                    B[4, c] += dFz
-        if mobile:
+                add_tibia_point_force_jacobian(jac, R, e1, e2, (rx, ry, rz), (Fx, Fy, Fz), K)
+                if mobile:
+                    add_mobile_coupling(R, e1, e2, (rx, ry, rz), K, px, pz, A, B)
+        if mobile and want:
             det = ha * hc - hb * hb
             for j in range(5):
                 r0 = A[0, j] + px * A[1, j]
@@ -603,7 +480,70 @@ def meniscus_jacobian(m, d, q, jac):
                 d0, d1 = (hc * r0 - hb * r1) / det, (ha * r1 - hb * r0) / det
                 for row in range(5):
                     jac[row, j] -= B[row, 0] * d0 + B[row, 1] * d1
-    # the rotation axis depends on the adduction: d e2 / d(adduction) . M
-    cz, sz = np.cos(-q[0]), np.sin(-q[0])
-    cx, sx = np.cos(q[1]), np.sin(q[1])
-    jac[1, 0] += sz * sx * mcx - cz * sx * mcy + cx * mcz
+    acc[0] += fx
+    acc[1] += fy
+    acc[2] += fz
+    acc[3] += mcx
+    acc[4] += mcy
+    acc[5] += mcz
+
+
+@njit
+def add_mobile_coupling(R, e1, e2, r, K, px, pz, A, B):
+    """A mobile meniscus's coupling sums of one face (at r = c - p, K = df/dt): A (3, 5) += K dt/dq_j and
+    B (5, 2) += the generalized force (E^T M, F) of K P[:, c] (the face force per unit meniscus displacement)."""
+    rx, ry, rz = r
+    for j in range(5):
+        if j < 2:
+            e = e1 if j == 0 else e2
+            vx, vy, vz = e[1] * rz - e[2] * ry, e[2] * rx - e[0] * rz, e[0] * ry - e[1] * rx
+        else:
+            vx, vy, vz = 1.0 if j == 2 else 0.0, 1.0 if j == 3 else 0.0, 1.0 if j == 4 else 0.0
+        dtx = -(R[0] * vx + R[3] * vy + R[6] * vz)
+        dty = -(R[1] * vx + R[4] * vy + R[7] * vz)
+        dtz = -(R[2] * vx + R[5] * vy + R[8] * vz)
+        A[0, j] += K[0] * dtx + K[1] * dty + K[2] * dtz
+        A[1, j] += K[3] * dtx + K[4] * dty + K[5] * dtz
+        A[2, j] += K[6] * dtx + K[7] * dty + K[8] * dtz
+    for c in range(2):
+        # df = K P[:, c], F = R df, M = r x F
+        ux, uy, uz = (1.0, px, 0.0) if c == 0 else (0.0, pz, 1.0)
+        dfx = K[0] * ux + K[1] * uy + K[2] * uz
+        dfy = K[3] * ux + K[4] * uy + K[5] * uz
+        dfz = K[6] * ux + K[7] * uy + K[8] * uz
+        dFx = R[0] * dfx + R[1] * dfy + R[2] * dfz
+        dFy = R[3] * dfx + R[4] * dfy + R[5] * dfz
+        dFz = R[6] * dfx + R[7] * dfy + R[8] * dfz
+        dMx, dMy, dMz = ry * dFz - rz * dFy, rz * dFx - rx * dFz, rx * dFy - ry * dFx
+        B[0, c] += e1[0] * dMx + e1[1] * dMy + e1[2] * dMz
+        B[1, c] += e2[0] * dMx + e2[1] * dMy + e2[2] * dMz
+        B[2, c] += dFx
+        B[3, c] += dFy
+        B[4, c] += dFz
+
+
+@njit
+def meniscus_energy(m, d, R, p, fl):
+    """Elastic energy (J) of the meniscal rims at the pose (R, p, flexion fl), every face scanned; a mobile meniscus at
+    its equilibrium displacement (:func:`mobile_solve`), with its horns' energy."""
+    v = 0.0
+    if m.men_on == 0:
+        return v
+    pn = m.plane_normal
+    for ci in range(2):
+        geom = law_tuple(m.men_geom[ci])
+        n = (pn[ci, 0], pn[ci, 1], pn[ci, 2])
+        sh = (0.0, 0.0, 0.0)
+        if m.men_on == 2:
+            smx, smz, _, _, _ = mobile_solve(m, d, ci, geom, n, m.plane_offset[ci], fl, R, p)
+            v += horn_energy(geom[MEN_KH], geom[MEN_SLACK], smx, smz)[0]
+            sh = plane_shift(n, smx, smz)
+        for i in range(m.face_area.shape[0]):
+            if m.face_comp[i] != ci:
+                continue
+            rx, ry, rz = m.face_centre[i, 0] - p[0], m.face_centre[i, 1] - p[1], m.face_centre[i, 2] - p[2]
+            t = (R[0] * rx + R[3] * ry + R[6] * rz - sh[0], R[1] * rx + R[4] * ry + R[7] * rz - sh[1], R[2] * rx + R[5] * ry + R[8] * rz - sh[2])
+            ok, _, _, dep, g = rim_face(geom, n, m.plane_offset[ci], fl, t, m.face_area[i])
+            if ok:
+                v += 0.5 * geom[MEN_K] * m.face_area[i] * g * dep * dep
+    return v

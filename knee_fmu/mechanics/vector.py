@@ -1,8 +1,8 @@
-"""3-vectors as tuples (no heap allocation inside the kernels' loops); real or complex."""
+"""3-vectors as tuples (no heap allocation inside the kernels' loops), real."""
 
 from __future__ import annotations
 
-import cmath
+import numpy as np
 
 from ..jit import njit
 
@@ -28,18 +28,11 @@ def dot(a, b):
 
 
 @njit
-def cross(a, b):
-    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
-
-
-@njit
 def norm(a):
-    """Euclidean norm, analytic (no abs) so that the complex step goes through it."""
-    return cmath.sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2])
+    return np.sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2])
 
 
 @njit
 def acos_clipped(x):
-    """arccos of a complex x with the real part clipped to [-1, 1] (round-off of a unit dot product)."""
-    re = min(max(x.real, -1.0), 1.0)
-    return cmath.acos(complex(re, x.imag))
+    """arccos of x clipped to [-1, 1] (round-off of a unit dot product)."""
+    return np.arccos(min(max(x, -1.0), 1.0))
