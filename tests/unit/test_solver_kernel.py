@@ -1,5 +1,6 @@
 """The solver's pass (mechanics.assembly.evaluate) against its references: candidate culling against a scan of every
-face, closed-form plane contact against the per-face loop, the analytic Jacobian against the complex step, and the
+face, closed-form plane contact against the per-face loop, the analytic Jacobian and the records against the complex
+step of the oracle (tests/oracle/complex_oracle.py), the energies' gradient against the generalized forces, and the
 compiled Newton's independence of the candidate cache."""
 
 import numpy as np
@@ -10,9 +11,11 @@ from knee_fmu.equilibrium import MOMENT_WEIGHT, STEP_LIMIT, TibiaLoad, solve_equ
 from knee_fmu.mechanics import assembly
 from knee_fmu.mechanics import contact as kc
 from knee_fmu.mechanics.data import make_data
-from knee_fmu.mechanics.ligaments import sphere_wrap
+from knee_fmu.mechanics.kinematics import patella_pose, tibia_pose
+from knee_fmu.mechanics.ligaments import bundle_path
 from knee_fmu.mechanics.newton import newton
 from knee_fmu.model import default_model_path, pack
+from tests.oracle import complex_oracle as oracle
 
 SURFACE_MODEL = default_model_path().parent / "surface_knee.toml"
 MENISCUS_MODEL = default_model_path().parent / "meniscus_knee.toml"
@@ -89,7 +92,7 @@ def test_culled_forces_equal_full_scan_forces(model):
         outs = []
         for faces in (kc.active_faces(m, d, q), every):
             lig, con, misc = np.zeros((m.lig_k.shape[0], assembly.N_LIG_COLS)), np.zeros((2, assembly.N_CON_COLS)), np.zeros(assembly.N_MISC)
-            Q = assembly.generalized(m, d, q.astype(complex), 200.0, np.zeros(3), np.zeros(3), faces, assembly.NO_MOMENTS, lig, con, misc)
+            Q = oracle.generalized(m, d, q.astype(complex), 200.0, np.zeros(3), np.zeros(3), faces, oracle.NO_MOMENTS, lig, con, misc)
             outs.append((Q.real, con, misc))
         for a, b in zip(*outs):
             np.testing.assert_allclose(a, b, rtol=1e-13, atol=1e-9)
@@ -105,22 +108,29 @@ def test_closed_form_plane_sums_equal_the_face_loop(model):
         faces, S = kc.plane_faces_moments(m, d, q)
         np.testing.assert_array_equal(faces, active)
         np.testing.assert_array_equal(S, kc.plane_area_moments(m, d, active))      # same sums, same order
-        # at the pose and under complex-step perturbations of each free coordinate: force and moment of the faces
-        for j in range(-1, 6):
+        # the closed form's force, moment and their derivatives against the oracle's face loop and its complex step
+        R, p, e1, e2, _ = tibia_pose(q, m.knee_centre)
+        acc, dF, dM = np.zeros(7), np.zeros((3, 6)), np.zeros((3, 6))
+        con = np.zeros((2, assembly.N_CON_COLS))
+        kc.plane_contact(m, d, R, p, e1, e2, S, active, True, acc, dF, dM, con)
+        for j in range(-1, 5):
             qc = q.astype(complex)
             if j >= 0:
                 qc[1 + j] += 1e-20j
-            ps = assembly.pose(m, qc)
-            loop = np.array(assembly.plane_contact(m, ps.R, ps.p, active, False, np.zeros((2, assembly.N_CON_COLS))))
-            closed = np.array(kc.plane_contact_closed(m, d, ps.R, ps.p, S))
-            scale = np.abs(loop.real).max()
-            np.testing.assert_allclose(closed.real, loop.real, rtol=0, atol=1e-12 * scale)
-            np.testing.assert_allclose(closed.imag, loop.imag, rtol=0, atol=1e-12 * max(np.abs(loop.imag).max(), 1e-30))
+            ps = oracle.pose(m, qc)
+            ref_con = np.zeros((2, assembly.N_CON_COLS))
+            loop = np.array(oracle.plane_contact(m, ps.R, ps.p, active, j < 0, ref_con))
+            if j < 0:
+                np.testing.assert_allclose(acc[:6], loop.real, rtol=0, atol=1e-12 * np.abs(loop.real).max())
+                np.testing.assert_allclose(con, ref_con, rtol=1e-12, atol=1e-12 * ref_con[:, 0].max())
+            else:
+                ref = loop.imag / 1e-20
+                np.testing.assert_allclose(np.r_[dF[:, j], dM[:, j]], ref, rtol=0, atol=1e-11 * max(np.abs(ref).max(), 1e-30))
 
 
 def complex_step_jacobian(m, d, q, quad, load_f, load_m):
     active = kc.contact_faces(m, d, q)
-    return assembly.jacobian(m, d, q, quad, load_f, load_m, active)
+    return oracle.jacobian(m, d, q, quad, load_f, load_m, active)
 
 
 @pytest.mark.parametrize("which", ["planes", "height_field", "meniscal_rims"])
@@ -139,7 +149,7 @@ def test_analytic_jacobian_equals_complex_step(model, surface_model, meniscus_mo
                 ref = complex_step_jacobian(m, d, q, quad, load_f, load_m)
                 np.testing.assert_allclose(jac, ref, rtol=0, atol=1e-12 * np.abs(ref).max())
                 # the residual and the records equal the complex pass's
-                r0, lig0, con0, misc0, _ = assembly.residual_records(m, d, q, quad, load_f, load_m)
+                r0, lig0, con0, misc0, _ = oracle.residual_records(m, d, q, quad, load_f, load_m)
                 force = max(np.abs(lig0[:, assembly.LIG_TENSION]).max(), np.abs(con0[:, assembly.CON_FORCE]).max())
                 np.testing.assert_allclose(r, r0, rtol=0, atol=1e-12 * force)
                 np.testing.assert_allclose(rec[0], lig0, rtol=1e-12, atol=1e-15)
@@ -149,14 +159,13 @@ def test_analytic_jacobian_equals_complex_step(model, surface_model, meniscus_mo
                 r_only, zero = assembly.evaluate(m, d, q, quad, load_f, load_m, active, moments, False, *(x[:0] for x in rec))
                 np.testing.assert_array_equal(r_only, r)
                 assert not zero.any()
-        ps = assembly.pose(m, q.astype(complex))
+        R, p = tibia_pose(q, m.knee_centre)[:2]
+        pole, _, _, _, _, ct, st = patella_pose(m, q[6])
         for b in np.nonzero(m.lig_wrap >= 0)[0]:
-            a, c, length = assembly.bundle_of(m, ps, b)[:3]
-            w = m.lig_wrap[b]
-            wraps = sphere_wrap(a, c, assembly.row3(m.wrap_c, w), m.wrap_r[w])[0]
-            wrapped_taut += bool(wraps and length.real > m.lig_l0[b])
+            length, wraps = bundle_path(m, b, R, p, pole, ct, st)[2:4]
+            wrapped_taut += bool(wraps and length > m.lig_l0[b])
     if which == "planes":
-        assert wrapped_taut > 0        # the wrapped bundles' complex-step blocks were exercised
+        assert wrapped_taut > 0        # the wrapped bundles' analytic stiffness (path_hessian) was exercised
 
 
 def test_newton_does_not_depend_on_the_candidate_cache(model):
@@ -267,3 +276,22 @@ def test_surface_sweep_solves_do_not_depend_on_the_candidate_cache(surface_model
     # the kept cache was reused for most solves and rescanned for some
     scans = kept.cand_ref[:, kc.CAND_SCANS] - scans0
     assert np.all(scans >= 2) and np.all(scans < len(solves))
+
+
+@pytest.mark.parametrize("which", ["planes", "height_field", "meniscal_rims"])
+def test_energies_equal_the_oracle_and_their_gradient_is_minus_the_forces(model, surface_model, meniscus_model, which):
+    """The real energies equal the complex oracle's, and their central differences are -Q (no external load)."""
+    mdl = {"planes": model, "height_field": surface_model, "meniscal_rims": meniscus_model}[which]
+    m = pack(mdl)
+    d = make_data(m)
+    for q in pose_walk(mdl)[::4]:
+        energies = np.array(assembly.potential_energy(m, d, q, 250.0))
+        ref = np.array(oracle.potential_energy(m, d, q.astype(complex), 250.0)).real
+        np.testing.assert_allclose(energies, ref, rtol=1e-12, atol=1e-15)
+        r = assembly.residual_jacobian(m, d, q, 250.0, np.zeros(3), np.zeros(3), False)[0]
+        h = 1e-7
+        for j in range(6):
+            dq = np.zeros(7)
+            dq[1 + j] = h
+            dV = (sum(assembly.potential_energy(m, d, q + dq, 250.0)) - sum(assembly.potential_energy(m, d, q - dq, 250.0))) / (2 * h)
+            assert dV == pytest.approx(-r[j], abs=1e-5 * max(1.0, np.abs(r).max()))
