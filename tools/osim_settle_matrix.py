@@ -64,10 +64,10 @@ def default_integrate_finite(model, folder):
 
 
 def rim_force_table(model, folder, flexions_deg, loads):
-    """Markdown rows: per pose, each compartment's rim force from the project's law (mechanics.meniscus.rim_face_jet summed
+    """Markdown rows: per pose, each compartment's rim force from the project's law (mechanics.meniscus.rim_face summed
     over the compartment's faces) and from the exported meniscus_<side> ElasticFoundationForce, at the project's
     equilibrium."""
-    from knee_fmu.mechanics.meniscus import rim_face_jet
+    from knee_fmu.mechanics.meniscus import law_tuple, rim_face
     from knee_fmu.rotations import knee_rotation
 
     osim = ox.import_opensim()
@@ -93,8 +93,8 @@ def rim_force_table(model, folder, flexions_deg, loads):
                 n = tuple(float(x) for x in model.plane_normal[ci])
                 f_project, engaged = np.zeros(3), 0
                 for t, area in zip(T, model.face_area[sel]):
-                    on, f, *_ = rim_face_jet(model.meniscus_geometry[ci], n, float(model.plane_offset[ci]), float(res.q[0]),
-                                             (float(t[0]), float(t[1]), float(t[2])), float(area))
+                    on, f, *_ = rim_face(law_tuple(np.asarray(model.meniscus_geometry[ci], float)), n, float(model.plane_offset[ci]),
+                                         float(res.q[0]), (float(t[0]), float(t[1]), float(t[2])), float(area))
                     if on:
                         f_project += f
                         engaged += 1

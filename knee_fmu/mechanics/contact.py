@@ -27,6 +27,7 @@ import numpy as np
 from ..jit import njit
 from .kinematics import tibia_pose
 from .records import record_face
+from .vector import cross, rotate
 
 
 @njit
@@ -694,18 +695,10 @@ def surface_contact(m, R, p, e1, e2, active, data, want, acc, dF, dM, out_con):
         P[2, 0] += tz * fx
         P[2, 1] += tz * fy
         P[2, 2] += tz * fz
-    Fx = R[0] * Fx_t + R[1] * Fy_t + R[2] * Fz_t
-    Fy = R[3] * Fx_t + R[4] * Fy_t + R[5] * Fz_t
-    Fz = R[6] * Fx_t + R[7] * Fy_t + R[8] * Fz_t
-    Mx = R[0] * Mx_t + R[1] * My_t + R[2] * Mz_t
-    My = R[3] * Mx_t + R[4] * My_t + R[5] * Mz_t
-    Mz = R[6] * Mx_t + R[7] * My_t + R[8] * Mz_t
-    acc[0] += Fx
-    acc[1] += Fy
-    acc[2] += Fz
-    acc[3] += Mx
-    acc[4] += My
-    acc[5] += Mz
+    F, M = rotate(R, (Fx_t, Fy_t, Fz_t)), rotate(R, (Mx_t, My_t, Mz_t))
+    for i in range(3):
+        acc[i] += F[i]
+        acc[3 + i] += M[i]
     if not want:
         return
     trace = P[0, 0] + P[1, 1] + P[2, 2]
@@ -728,22 +721,8 @@ def surface_contact(m, R, p, e1, e2, active, data, want, acc, dF, dM, out_con):
             m0 = (Fy_t * v2 - Fz_t * v1) + A[0, 0] * v0 + A[1, 0] * v1 + A[2, 0] * v2
             m1 = (Fz_t * v0 - Fx_t * v2) + A[0, 1] * v0 + A[1, 1] * v1 + A[2, 1] * v2
             m2 = (Fx_t * v1 - Fy_t * v0) + A[0, 2] * v0 + A[1, 2] * v1 + A[2, 2] * v2
-        dFx = R[0] * a0 + R[1] * a1 + R[2] * a2
-        dFy = R[3] * a0 + R[4] * a1 + R[5] * a2
-        dFz = R[6] * a0 + R[7] * a1 + R[8] * a2
-        dMx = R[0] * m0 + R[1] * m1 + R[2] * m2
-        dMy = R[3] * m0 + R[4] * m1 + R[5] * m2
-        dMz = R[6] * m0 + R[7] * m1 + R[8] * m2
-        if j < 2:
-            dFx += e[1] * Fz - e[2] * Fy
-            dFy += e[2] * Fx - e[0] * Fz
-            dFz += e[0] * Fy - e[1] * Fx
-            dMx += e[1] * Mz - e[2] * My
-            dMy += e[2] * Mx - e[0] * Mz
-            dMz += e[0] * My - e[1] * Mx
-        dF[0, j] += dFx
-        dF[1, j] += dFy
-        dF[2, j] += dFz
-        dM[0, j] += dMx
-        dM[1, j] += dMy
-        dM[2, j] += dMz
+        dFj, dMj = rotate(R, (a0, a1, a2)), rotate(R, (m0, m1, m2))
+        eF, eM = (cross(e, F), cross(e, M)) if j < 2 else ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+        for i in range(3):
+            dF[i, j] += dFj[i] + eF[i] if j < 2 else dFj[i]
+            dM[i, j] += dMj[i] + eM[i] if j < 2 else dMj[i]

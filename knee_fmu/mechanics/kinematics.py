@@ -15,6 +15,7 @@ import numpy as np
 
 from ..jit import njit
 from ..rotations import zxy_from_trig
+from .vector import cross, mat3, rotate, rotate_back
 
 FEMUR, TIBIA, PATELLA = 0, 1, 2     # constants.BODIES order
 
@@ -90,6 +91,20 @@ def point_motion(body, x, p, pole, dpole, ddpole, w, dw, e1, e2, G):
 
 
 @njit
+def tibia_point_shift(R, e1, e2, r, j):
+    """For free coordinate j (0 adduction, 1 internal rotation, 2-4 translations): its femur-frame axis or unit vector
+    e, and dt/dq_j = -R^T v (v = e x r, or e) of a femur-fixed point at r = point - tibia origin seen in the tibia frame."""
+    if j < 2:
+        e = e1 if j == 0 else e2
+        v = cross(e, r)
+    else:
+        e = (1.0 if j == 2 else 0.0, 1.0 if j == 3 else 0.0, 1.0 if j == 4 else 0.0)
+        v = e
+    t = rotate_back(R, v)
+    return e, (-t[0], -t[1], -t[2])
+
+
+@njit
 def add_tibia_point_force_jacobian(jac, R, e1, e2, r, F, K):
     """Add to jac (6, 6) the derivative of a tibia-fixed point force's generalized force (E^T M, F) with respect to the
     free coordinates adduction, rotation and three translations (columns 0-4; the patella moves no tibia point).
@@ -98,35 +113,18 @@ def add_tibia_point_force_jacobian(jac, R, e1, e2, r, F, K):
     F = R f the force (femur frame), K = df/dt (9, row-major) the force's derivative in the tibia frame with respect to
     the point's tibia-frame position t = R^T r. The axis term d e2/d adduction . M is the caller's (it needs the total M).
     """
-    rx, ry, rz = r
-    Fx, Fy, Fz = F
     for j in range(5):
-        if j < 2:
-            e = e1 if j == 0 else e2
-            vx, vy, vz = e[1] * rz - e[2] * ry, e[2] * rx - e[0] * rz, e[0] * ry - e[1] * rx
-        else:
-            e = (1.0 if j == 2 else 0.0, 1.0 if j == 3 else 0.0, 1.0 if j == 4 else 0.0)
-            vx, vy, vz = e[0], e[1], e[2]
         # dt = -R^T v, then df = K dt, dF = R df (+ e x F for a rotation)
-        dtx = -(R[0] * vx + R[3] * vy + R[6] * vz)
-        dty = -(R[1] * vx + R[4] * vy + R[7] * vz)
-        dtz = -(R[2] * vx + R[5] * vy + R[8] * vz)
-        dfx = K[0] * dtx + K[1] * dty + K[2] * dtz
-        dfy = K[3] * dtx + K[4] * dty + K[5] * dtz
-        dfz = K[6] * dtx + K[7] * dty + K[8] * dtz
-        dFx = R[0] * dfx + R[1] * dfy + R[2] * dfz
-        dFy = R[3] * dfx + R[4] * dfy + R[5] * dfz
-        dFz = R[6] * dfx + R[7] * dfy + R[8] * dfz
+        e, dt = tibia_point_shift(R, e1, e2, r, j)
+        dFx, dFy, dFz = rotate(R, mat3(K, dt))
         if j < 2:
-            dFx += e[1] * Fz - e[2] * Fy
-            dFy += e[2] * Fx - e[0] * Fz
-            dFz += e[0] * Fy - e[1] * Fx
-            dMx, dMy, dMz = ry * dFz - rz * dFy, rz * dFx - rx * dFz, rx * dFy - ry * dFx
+            eF = cross(e, F)
+            dFx, dFy, dFz = dFx + eF[0], dFy + eF[1], dFz + eF[2]
+            dMx, dMy, dMz = cross(r, (dFx, dFy, dFz))
         else:
             # dr = -e: dM = -e x F + r x dF
-            dMx = -(e[1] * Fz - e[2] * Fy) + ry * dFz - rz * dFy
-            dMy = -(e[2] * Fx - e[0] * Fz) + rz * dFx - rx * dFz
-            dMz = -(e[0] * Fy - e[1] * Fx) + rx * dFy - ry * dFx
+            eF, rF = cross(e, F), cross(r, (dFx, dFy, dFz))
+            dMx, dMy, dMz = -eF[0] + rF[0], -eF[1] + rF[1], -eF[2] + rF[2]
         jac[0, j] += e1[0] * dMx + e1[1] * dMy + e1[2] * dMz
         jac[1, j] += e2[0] * dMx + e2[1] * dMy + e2[2] * dMz
         jac[2, j] += dFx

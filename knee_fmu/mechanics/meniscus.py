@@ -44,8 +44,10 @@ import numpy as np
 from ..jit import njit
 from .contact import CAND_O, CAND_RHO, compartment_centroid
 from .data import N_MEN_REF  # noqa: F401  (Data.men_ref columns: MR_*)
-from .kinematics import add_tibia_point_force_jacobian
+from .kinematics import add_tibia_point_force_jacobian, tibia_point_shift
 from .ligaments import blankevoort_energy, blankevoort_force, tension_slope
+from .records import record_face
+from .vector import cross, mat3, rotate, rotate_back
 
 # Packed.men_geom columns, one row per compartment (SI units, tibia frame)
 MEN_CX, MEN_CZ = 0, 1            # m, centre at full extension
@@ -359,11 +361,35 @@ def rim_candidates(m, d, ci, geom, n, offset, fl, R, p, s3, rescan):
 
 
 @njit
-def walked_block(m, d, ci, k, cached):
-    """Block k of the walk over compartment ci (a candidate, or any block of the model when not cached); -1: another
-    compartment's."""
-    b = d.men_cand[ci, k] if cached else k
-    return b if int(m.men_block[b, BLK_COMP]) == ci else -1
+def rim_walk(m, d, ci, geom, n, offset, fl, R, p, s3, rescan):
+    """The faces of compartment ci's walk at the pose with the rim displaced by s3 (tibia frame) into Data.men_walk, in
+    block order: those of the blocks that may touch (of the candidates, or of every block when they do not hold; with
+    ``rescan`` the candidates are rebuilt then). Returns their number and the shifted tibia origin p + R s3."""
+    ps = (p[0] + R[0] * s3[0] + R[1] * s3[1] + R[2] * s3[2], p[1] + R[3] * s3[0] + R[4] * s3[1] + R[5] * s3[2],
+          p[2] + R[6] * s3[0] + R[7] * s3[1] + R[8] * s3[2])
+    blocks = m.men_block
+    count, cached = rim_candidates(m, d, ci, geom, n, offset, fl, R, p, s3, rescan)
+    nf = 0
+    for kb in range(count if cached else blocks.shape[0]):
+        b = d.men_cand[ci, kb] if cached else kb
+        if int(blocks[b, BLK_COMP]) != ci:
+            continue
+        if not block_may_touch(geom, n, offset, fl, R, ps, (blocks[b, BLK_X], blocks[b, BLK_Y], blocks[b, BLK_Z]), blocks[b, BLK_R]):
+            continue
+        for k in range(int(blocks[b, BLK_START]), int(blocks[b, BLK_STOP])):
+            d.men_walk[nf] = m.men_order[k]
+            nf += 1
+    return nf, ps
+
+
+@njit
+def walked_face(m, d, k, geom, n, offset, fl, R, ps):
+    """Face k of the last rim_walk: its index i, its centre t in the rim's frame (tibia frame, the rim's displacement
+    removed: R^T (c - ps), ps the shifted origin) and rim_face there."""
+    i = d.men_walk[k]
+    t = rotate_back(R, (m.face_centre[i, 0] - ps[0], m.face_centre[i, 1] - ps[1], m.face_centre[i, 2] - ps[2]))
+    ok, f, K, dep, g = rim_face(geom, n, offset, fl, t, m.face_area[i])
+    return i, t, ok, f, K, dep, g
 
 
 @njit
@@ -371,27 +397,18 @@ def rim_pass(m, d, ci, geom, n, offset, fl, R, p, sx, sy, sz):
     """One real pass over compartment ci's faces with its rim displaced by (sx, sy, sz) along its plane (tibia frame):
     (energy J, sum of the face forces on the tibia S (3, tibia frame, N), sum of their K = df/dt (9, N/m))."""
     # t - s = R^T (c - p - R s): the blocks are culled at the shifted tibia origin
-    ps = (p[0] + R[0] * sx + R[1] * sy + R[2] * sz, p[1] + R[3] * sx + R[4] * sy + R[5] * sz, p[2] + R[6] * sx + R[7] * sy + R[8] * sz)
     v = 0.0
     S0, S1, S2 = 0.0, 0.0, 0.0
     K = np.zeros(9)
-    blocks = m.men_block
-    count, cached = rim_candidates(m, d, ci, geom, n, offset, fl, R, p, (sx, sy, sz), False)
-    for kb in range(count if cached else blocks.shape[0]):
-        b = walked_block(m, d, ci, kb, cached)
-        if b < 0 or not block_may_touch(geom, n, offset, fl, R, ps, (blocks[b, BLK_X], blocks[b, BLK_Y], blocks[b, BLK_Z]), blocks[b, BLK_R]):
+    nf, ps = rim_walk(m, d, ci, geom, n, offset, fl, R, p, (sx, sy, sz), False)
+    for k in range(nf):
+        i, t, ok, f, Kf, dep, g = walked_face(m, d, k, geom, n, offset, fl, R, ps)
+        if not ok:
             continue
-        for k in range(int(blocks[b, BLK_START]), int(blocks[b, BLK_STOP])):
-            i = m.men_order[k]
-            rx, ry, rz = m.face_centre[i, 0] - ps[0], m.face_centre[i, 1] - ps[1], m.face_centre[i, 2] - ps[2]
-            t = (R[0] * rx + R[3] * ry + R[6] * rz, R[1] * rx + R[4] * ry + R[7] * rz, R[2] * rx + R[5] * ry + R[8] * rz)
-            ok, f, Kf, dep, g = rim_face(geom, n, offset, fl, t, m.face_area[i])
-            if not ok:
-                continue
-            v += 0.5 * geom[MEN_K] * m.face_area[i] * g * dep * dep
-            S0, S1, S2 = S0 + f[0], S1 + f[1], S2 + f[2]
-            for j in range(9):
-                K[j] += Kf[j]
+        v += 0.5 * geom[MEN_K] * m.face_area[i] * g * dep * dep
+        S0, S1, S2 = S0 + f[0], S1 + f[1], S2 + f[2]
+        for j in range(9):
+            K[j] += Kf[j]
     return v, (S0, S1, S2), K
 
 
@@ -417,7 +434,6 @@ def meniscus_contact(m, d, R, p, e1, e2, fl, want, acc, jac, out_men):
     pn = m.plane_normal
     normals = ((pn[0, 0], pn[0, 1], pn[0, 2]), (pn[1, 0], pn[1, 1], pn[1, 2]))
     mobile = m.men_on == 2
-    blocks = m.men_block
     fx, fy, fz, mcx, mcy, mcz = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
     A = np.zeros((3, 5))
     B = np.zeros((5, 2))
@@ -433,45 +449,24 @@ def meniscus_contact(m, d, R, p, e1, e2, fl, want, acc, jac, out_men):
             s3 = plane_shift(n, smx, smz)
             A[:, :] = 0.0
             B[:, :] = 0.0
-        ps = (p[0] + R[0] * s3[0] + R[1] * s3[1] + R[2] * s3[2], p[1] + R[3] * s3[0] + R[4] * s3[1] + R[5] * s3[2],
-              p[2] + R[6] * s3[0] + R[7] * s3[1] + R[8] * s3[2])
-        count, cached = rim_candidates(m, d, ci, geom, n, offset, fl, R, p, s3, True)
-        for kb in range(count if cached else blocks.shape[0]):
-            b = walked_block(m, d, ci, kb, cached)
-            if b < 0 or not block_may_touch(geom, n, offset, fl, R, ps, (blocks[b, BLK_X], blocks[b, BLK_Y], blocks[b, BLK_Z]), blocks[b, BLK_R]):
+        nf, ps = rim_walk(m, d, ci, geom, n, offset, fl, R, p, s3, True)
+        for k in range(nf):
+            i, t, ok, f, K, dep, g = walked_face(m, d, k, geom, n, offset, fl, R, ps)
+            if not ok:
                 continue
-            for k in range(int(blocks[b, BLK_START]), int(blocks[b, BLK_STOP])):
-                i = m.men_order[k]
-                sx, sy, sz = m.face_centre[i, 0] - ps[0], m.face_centre[i, 1] - ps[1], m.face_centre[i, 2] - ps[2]
-                t = (R[0] * sx + R[3] * sy + R[6] * sz, R[1] * sx + R[4] * sy + R[7] * sz, R[2] * sx + R[5] * sy + R[8] * sz)
-                ok, f, K, dep, g = rim_face(geom, n, offset, fl, t, m.face_area[i])
-                if not ok:
-                    continue
-                if record:
-                    fn = geom[MEN_K] * m.face_area[i] * g * dep
-                    out_men[ci, REC_FORCE] += fn
-                    # the face centre moved onto the rim surface along the plane normal, in the tibia frame
-                    out_men[ci, REC_COP_X] += fn * (t[0] + dep * n[0] + s3[0])
-                    out_men[ci, REC_COP_Y] += fn * (t[1] + dep * n[1] + s3[1])
-                    out_men[ci, REC_COP_Z] += fn * (t[2] + dep * n[2] + s3[2])
-                    out_men[ci, REC_AREA] += m.face_area[i]
-                    out_men[ci, REC_PEAK] = max(out_men[ci, REC_PEAK], geom[MEN_K] * g * dep)
-                    out_men[ci, REC_FACES] += 1.0
-                rx, ry, rz = m.face_centre[i, 0] - p[0], m.face_centre[i, 1] - p[1], m.face_centre[i, 2] - p[2]
-                Fx = R[0] * f[0] + R[1] * f[1] + R[2] * f[2]
-                Fy = R[3] * f[0] + R[4] * f[1] + R[5] * f[2]
-                Fz = R[6] * f[0] + R[7] * f[1] + R[8] * f[2]
-                fx += Fx
-                fy += Fy
-                fz += Fz
-                mcx += ry * Fz - rz * Fy
-                mcy += rz * Fx - rx * Fz
-                mcz += rx * Fy - ry * Fx
-                if not want:
-                    continue
-                add_tibia_point_force_jacobian(jac, R, e1, e2, (rx, ry, rz), (Fx, Fy, Fz), K)
-                if mobile:
-                    add_mobile_coupling(R, e1, e2, (rx, ry, rz), K, px, pz, A, B)
+            if record:
+                # the face centre moved onto the rim surface along the plane normal, in the tibia frame
+                record_face(out_men, ci, geom[MEN_K] * m.face_area[i] * g * dep, t[0] + dep * n[0] + s3[0], t[1] + dep * n[1] + s3[1],
+                            t[2] + dep * n[2] + s3[2], m.face_area[i], geom[MEN_K] * g * dep)
+            r = (m.face_centre[i, 0] - p[0], m.face_centre[i, 1] - p[1], m.face_centre[i, 2] - p[2])
+            F = rotate(R, f)
+            M = cross(r, F)
+            fx, fy, fz, mcx, mcy, mcz = fx + F[0], fy + F[1], fz + F[2], mcx + M[0], mcy + M[1], mcz + M[2]
+            if not want:
+                continue
+            add_tibia_point_force_jacobian(jac, R, e1, e2, r, F, K)
+            if mobile:
+                add_mobile_coupling(R, e1, e2, r, K, px, pz, A, B)
         if mobile and want:
             det = ha * hc - hb * hb
             for j in range(5):
@@ -492,34 +487,20 @@ def meniscus_contact(m, d, R, p, e1, e2, fl, want, acc, jac, out_men):
 def add_mobile_coupling(R, e1, e2, r, K, px, pz, A, B):
     """A mobile meniscus's coupling sums of one face (at r = c - p, K = df/dt): A (3, 5) += K dt/dq_j and
     B (5, 2) += the generalized force (E^T M, F) of K P[:, c] (the face force per unit meniscus displacement)."""
-    rx, ry, rz = r
     for j in range(5):
-        if j < 2:
-            e = e1 if j == 0 else e2
-            vx, vy, vz = e[1] * rz - e[2] * ry, e[2] * rx - e[0] * rz, e[0] * ry - e[1] * rx
-        else:
-            vx, vy, vz = 1.0 if j == 2 else 0.0, 1.0 if j == 3 else 0.0, 1.0 if j == 4 else 0.0
-        dtx = -(R[0] * vx + R[3] * vy + R[6] * vz)
-        dty = -(R[1] * vx + R[4] * vy + R[7] * vz)
-        dtz = -(R[2] * vx + R[5] * vy + R[8] * vz)
-        A[0, j] += K[0] * dtx + K[1] * dty + K[2] * dtz
-        A[1, j] += K[3] * dtx + K[4] * dty + K[5] * dtz
-        A[2, j] += K[6] * dtx + K[7] * dty + K[8] * dtz
+        a = mat3(K, tibia_point_shift(R, e1, e2, r, j)[1])
+        A[0, j] += a[0]
+        A[1, j] += a[1]
+        A[2, j] += a[2]
     for c in range(2):
         # df = K P[:, c], F = R df, M = r x F
-        ux, uy, uz = (1.0, px, 0.0) if c == 0 else (0.0, pz, 1.0)
-        dfx = K[0] * ux + K[1] * uy + K[2] * uz
-        dfy = K[3] * ux + K[4] * uy + K[5] * uz
-        dfz = K[6] * ux + K[7] * uy + K[8] * uz
-        dFx = R[0] * dfx + R[1] * dfy + R[2] * dfz
-        dFy = R[3] * dfx + R[4] * dfy + R[5] * dfz
-        dFz = R[6] * dfx + R[7] * dfy + R[8] * dfz
-        dMx, dMy, dMz = ry * dFz - rz * dFy, rz * dFx - rx * dFz, rx * dFy - ry * dFx
-        B[0, c] += e1[0] * dMx + e1[1] * dMy + e1[2] * dMz
-        B[1, c] += e2[0] * dMx + e2[1] * dMy + e2[2] * dMz
-        B[2, c] += dFx
-        B[3, c] += dFy
-        B[4, c] += dFz
+        dF = rotate(R, mat3(K, (1.0, px, 0.0) if c == 0 else (0.0, pz, 1.0)))
+        dM = cross(r, dF)
+        B[0, c] += e1[0] * dM[0] + e1[1] * dM[1] + e1[2] * dM[2]
+        B[1, c] += e2[0] * dM[0] + e2[1] * dM[1] + e2[2] * dM[2]
+        B[2, c] += dF[0]
+        B[3, c] += dF[1]
+        B[4, c] += dF[2]
 
 
 @njit
@@ -541,8 +522,8 @@ def meniscus_energy(m, d, R, p, fl):
         for i in range(m.face_area.shape[0]):
             if m.face_comp[i] != ci:
                 continue
-            rx, ry, rz = m.face_centre[i, 0] - p[0], m.face_centre[i, 1] - p[1], m.face_centre[i, 2] - p[2]
-            t = (R[0] * rx + R[3] * ry + R[6] * rz - sh[0], R[1] * rx + R[4] * ry + R[7] * rz - sh[1], R[2] * rx + R[5] * ry + R[8] * rz - sh[2])
+            tr = rotate_back(R, (m.face_centre[i, 0] - p[0], m.face_centre[i, 1] - p[1], m.face_centre[i, 2] - p[2]))
+            t = (tr[0] - sh[0], tr[1] - sh[1], tr[2] - sh[2])
             ok, _, _, dep, g = rim_face(geom, n, m.plane_offset[ci], fl, t, m.face_area[i])
             if ok:
                 v += 0.5 * geom[MEN_K] * m.face_area[i] * g * dep * dep

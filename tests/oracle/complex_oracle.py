@@ -73,8 +73,8 @@ from knee_fmu.mechanics.meniscus import (
     law_tuple,
     mobile_solve,
     plane_shift,
-    rim_face_jet,
 )
+from knee_fmu.mechanics.meniscus import rim_face as rim_face_jet
 
 COMPLEX_STEP = 1e-20
 NO_MOMENTS = np.zeros((0, N_MOMENTS))   # generalized(): no area moments, the per-face loop

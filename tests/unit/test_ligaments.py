@@ -53,13 +53,19 @@ def test_energy_derivative_is_force():
         assert dV == pytest.approx(blankevoort_force(e, K, E_T), abs=1e-4)
 
 
-def test_complex_step_gives_exact_slope():
-    e = 0.02 + 1e-20j
-    assert np.imag(blankevoort_force(e, K, E_T)) / 1e-20 == pytest.approx(K * 0.02 / E_T, rel=1e-12)
+def test_slope_is_the_complex_step_of_the_law():
+    from knee_fmu.mechanics.ligaments import tension_slope
+    from tests.oracle import complex_oracle as oracle
+
+    for e in (0.02, 0.05, 0.2):
+        cs = np.imag(oracle.blankevoort_force(e + 1e-20j, K, E_T)) / 1e-20
+        assert tension_slope(e, K, E_T) == pytest.approx(cs, rel=1e-12)
+        assert blankevoort_force(e, K, E_T) == pytest.approx(np.real(oracle.blankevoort_force(e + 0j, K, E_T)), rel=1e-15)
+    assert tension_slope(0.02, K, E_T) == pytest.approx(K * 0.02 / E_T, rel=1e-12)
 
 
 def _c(*x):
-    return tuple(complex(v) for v in x)
+    return tuple(float(v) for v in x)
 
 
 def test_sphere_wrap_clear_path_is_straight():

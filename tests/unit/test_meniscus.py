@@ -11,7 +11,9 @@ from knee_fmu.equilibrium import TibiaLoad, check_jacobian, potential_energies, 
 from knee_fmu.mechanics import assembly
 from knee_fmu.mechanics import meniscus as mn
 from knee_fmu.mechanics.data import make_data
+from knee_fmu.mechanics.kinematics import tibia_pose
 from knee_fmu.model import ModelValidationError, load_model, pack
+from tests.oracle import complex_oracle as oracle
 
 ROOT = Path(__file__).resolve().parents[2]
 BASE = ROOT / "models" / "planes_knee.toml"
@@ -70,7 +72,7 @@ def test_profile_and_weight_are_c1():
     assert mn.rim_weight(0.5 * w, w)[0] == pytest.approx(0.5)
 
 
-def test_jet_is_the_complex_step_of_the_face_law(models):
+def test_face_stiffness_is_the_complex_step_of_the_face_law(models):
     m = pack(models[0])
     d = make_data(m)
     rng = np.random.default_rng(3)
@@ -80,7 +82,7 @@ def test_jet_is_the_complex_step_of_the_face_law(models):
         for _ in range(400):
             t = np.array([g[mn.MEN_CX], 0.0, g[mn.MEN_CZ]]) + rng.uniform(-0.012, 0.012, 3)
             t[1] = (o - n[0] * t[0] - n[2] * t[2]) / n[1] + rng.uniform(-0.001, 0.005)
-            ok, f, K, d, _ = mn.rim_face_jet(g, n, o, 0.3, tuple(t), 1e-6)
+            ok, f, K, d, _ = mn.rim_face(mn.law_tuple(g), n, o, 0.3, tuple(t), 1e-6)
             if not ok:
                 continue
             checked += 1
@@ -89,7 +91,7 @@ def test_jet_is_the_complex_step_of_the_face_law(models):
             for j in range(3):
                 tc = t.astype(complex)
                 tc[j] += 1e-20j
-                okc, _, fc, _, _ = mn.rim_face(g, n, o, 0.3 + 0j, tuple(tc), 1e-6)
+                okc, _, fc, _, _ = oracle.rim_face(g, n, o, 0.3 + 0j, tuple(tc), 1e-6)
                 assert okc
                 assert np.allclose([x.real for x in fc], f, rtol=1e-12)
                 assert np.allclose([x.imag / 1e-20 for x in fc], K[:, j], rtol=1e-9, atol=1e-9 * np.abs(K).max())
@@ -103,9 +105,7 @@ def test_forces_are_minus_the_energy_gradient_and_the_jacobian_is_exact(models):
     assert res.solution.con[:, assembly.CON_MENISCUS].sum() > 50.0
     m, q = pack(model), res.q
     d = make_data(m)
-    Q = assembly.generalized(m, d, q.astype(complex), model.quadriceps_tone, np.zeros(3), np.zeros(3), assembly.contact_faces(m, d, q),
-                             assembly.NO_MOMENTS,
-                             np.empty((0, assembly.N_LIG_COLS)), np.empty((0, assembly.N_CON_COLS)), np.empty(0))
+    Q = np.r_[0.0, assembly.residual_jacobian(m, d, q, model.quadriceps_tone, np.zeros(3), np.zeros(3), False)[0]]
     h = 1e-7
     for j in range(1, 6):
         dq = np.zeros(7)
@@ -185,9 +185,59 @@ def test_rotation_checks_see_the_rims(models):
         assert none["passed"] is False and none["violation"] > 0.0 and rim["unit"] == "deg"
 
 
-def test_analytic_rim_jacobian_is_the_complex_step(models):
-    from knee_fmu.mechanics.kinematics import tibia_pose
+def rim_jacobian(m, d, q):
+    """The rims' part of d(residual)/d(q[1:7]) from mechanics.meniscus.meniscus_contact, with the axis term
+    d e2/d adduction . M of their moment (the assembly adds it for the total)."""
+    R, p, e1, e2, de2 = tibia_pose(q, m.knee_centre)
+    acc, jac = np.zeros(7), np.zeros((6, 6))
+    mn.meniscus_contact(m, d, R, p, e1, e2, q[0], True, acc, jac, np.empty((0, mn.N_MEN_REC)))
+    jac[1, 0] += de2[0] * acc[3] + de2[1] * acc[4] + de2[2] * acc[5]
+    return jac
 
+
+def rim_pass_result(m, d, q, record):
+    """Force and moment (6,), Jacobian part and records of the rims at q, one walk."""
+    R, p, e1, e2, _ = tibia_pose(q, m.knee_centre)
+    acc, jac = np.zeros(7), np.zeros((6, 6))
+    rec = np.zeros((2, mn.N_MEN_REC)) if record else np.empty((0, mn.N_MEN_REC))
+    mn.meniscus_contact(m, d, R, p, e1, e2, q[0], True, acc, jac, rec)
+    return acc[:6], jac, rec
+
+
+@pytest.mark.parametrize("kind", ["rim", "mobile"])
+def test_culled_rims_equal_the_unculled_walk(models, mobile, kind):
+    """Poses moving in small steps across the candidates' margin (reused, then rescanned): the rims' force, moment and
+    records equal the oracle's walk over every block (no candidates), the Jacobian equals that of a fresh data
+    (candidates built at the pose), and the candidates were both reused and rebuilt."""
+    model = models[0] if kind == "rim" else mobile
+    m = pack(model)
+    kept = make_data(m)
+    rng = np.random.default_rng(11)
+    q = _loaded(model)[1].q.copy()
+    scans0 = kept.men_ref[:, mn.MR_SCANS].copy()
+    n_steps = 80
+    for k in range(n_steps):
+        q = q + rng.standard_normal(7) * np.array([3e-3, 1e-3, 3e-3, 1e-4, 1e-4, 1e-4, 0.0])
+        fresh = make_data(m, kept.men_shift.copy())
+        ref_rec = np.zeros((2, mn.N_MEN_REC))
+        R, p, E = oracle.tibia_pose(q.astype(complex), m.knee_centre)
+        ref = np.array(oracle.meniscus_contact(m, make_data(m, kept.men_shift.copy()), R, p, q[0] + 0j, True, ref_rec)).real
+        f, jac, rec = rim_pass_result(m, kept, q, True)
+        f2, jac2, _ = rim_pass_result(m, fresh, q, False)
+        scale = max(np.abs(ref).max(), 1.0)
+        np.testing.assert_allclose(f, ref, rtol=0, atol=1e-12 * scale)
+        np.testing.assert_allclose(rec, ref_rec, rtol=1e-12, atol=1e-12 * scale)
+        np.testing.assert_allclose(jac, jac2, rtol=0, atol=1e-9 * max(np.abs(jac2).max(), 1.0))
+        if kind == "rim":
+            np.testing.assert_array_equal(f, f2)
+            np.testing.assert_array_equal(jac, jac2)
+    scans = kept.men_ref[:, mn.MR_SCANS] - scans0
+    assert np.all(scans >= 2) and np.all(scans < n_steps)
+    # the candidates are few of the blocks
+    assert np.all(kept.men_ref[:, mn.MR_COUNT] < 0.5 * m.men_block.shape[0])
+
+
+def test_analytic_rim_jacobian_is_the_complex_step(models):
     model = models[0]
     m = pack(model)
     d = make_data(m)
@@ -195,8 +245,8 @@ def test_analytic_rim_jacobian_is_the_complex_step(models):
     q = res.q
 
     def rim_residual(qc):
-        R, p, E = tibia_pose(qc, m.knee_centre)
-        fx, fy, fz, mx, my, mz = mn.meniscus_contact(m, d, R, p, qc[0], False, np.empty((0, mn.N_MEN_REC)))
+        R, p, E = oracle.tibia_pose(qc, m.knee_centre)
+        fx, fy, fz, mx, my, mz = oracle.meniscus_contact(m, d, R, p, qc[0], False, np.empty((0, mn.N_MEN_REC)))
         return np.array([E[1] * mx + E[4] * my + E[7] * mz, E[2] * mx + E[5] * my + E[8] * mz, fx, fy, fz, 0j])
 
     cs = np.zeros((6, 6))
@@ -204,8 +254,7 @@ def test_analytic_rim_jacobian_is_the_complex_step(models):
         qc = q.astype(complex)
         qc[1 + j] += 1e-20j
         cs[:, j] = rim_residual(qc).imag / 1e-20
-    jac = np.zeros((6, 6))
-    mn.meniscus_jacobian(m, d, q, jac)
+    jac = rim_jacobian(m, d, q)
     assert np.abs(cs).max() > 1e4
     assert np.allclose(jac, cs, rtol=1e-9, atol=1e-9 * np.abs(cs).max())
 
@@ -252,21 +301,19 @@ def _loaded(model):
 
 
 def test_mobile_meniscus_sits_where_the_horns_balance_the_rim(mobile):
-    from knee_fmu.mechanics.contact import real_pose
-
     load, res = _loaded(mobile)
     m = pack(mobile)
     d = make_data(m)
     assert m.men_on == 2
     assert np.all(res.solution.con[:, assembly.CON_MENISCUS] > 1.0)
-    R, p = real_pose(m, res.q)
+    R, p = tibia_pose(res.q, m.knee_centre)[:2]
     moved = 0.0
     for ci in (0, 1):
         geom, n, offset = mn.law_tuple(m.men_geom[ci]), tuple(m.plane_normal[ci]), m.plane_offset[ci]
         smx, smz, a, b, c = mn.mobile_solve(m, d, ci, geom, n, offset, res.q[0], R, p)
         s3 = mn.plane_shift(n, smx, smz)
         assert abs(n[0] * s3[0] + n[1] * s3[1] + n[2] * s3[2]) < 1e-15          # along the plane
-        _, S, _ = mn.rim_pass(m, ci, geom, n, offset, res.q[0], R, p, *s3)
+        _, S, _ = mn.rim_pass(m, d, ci, geom, n, offset, res.q[0], R, p, *s3)
         _, gx, gz, _, _, _ = mn.horn_energy(geom[mn.MEN_KH], geom[mn.MEN_SLACK], smx, smz)
         px, pz = -n[0] / n[1], -n[2] / n[1]
         # the femur's push on the meniscus along the plane (P^T S) is what the horns hold
@@ -281,8 +328,7 @@ def test_mobile_forces_are_minus_the_energy_gradient(mobile):
     load, res = _loaded(mobile)
     m, q = pack(mobile), res.q
     d = make_data(m)
-    Q = assembly.generalized(m, d, q.astype(complex), mobile.quadriceps_tone, np.zeros(3), np.zeros(3), assembly.contact_faces(m, d, q),
-                             assembly.NO_MOMENTS, np.empty((0, assembly.N_LIG_COLS)), np.empty((0, assembly.N_CON_COLS)), np.empty(0))
+    Q = np.r_[0.0, assembly.residual_jacobian(m, d, q, mobile.quadriceps_tone, np.zeros(3), np.zeros(3), False)[0]]
     h = 1e-7
     for j in range(1, 6):
         dq = np.zeros(7)
@@ -293,15 +339,13 @@ def test_mobile_forces_are_minus_the_energy_gradient(mobile):
 
 
 def test_mobile_analytic_jacobian_is_the_complex_step(mobile):
-    from knee_fmu.mechanics.kinematics import tibia_pose
-
     load, res = _loaded(mobile)
     m, q = pack(mobile), res.q
     d = make_data(m)
 
     def rim_residual(qc):
-        R, p, E = tibia_pose(qc, m.knee_centre)
-        fx, fy, fz, mx, my, mz = mn.meniscus_contact(m, d, R, p, qc[0], False, np.empty((0, mn.N_MEN_REC)))
+        R, p, E = oracle.tibia_pose(qc, m.knee_centre)
+        fx, fy, fz, mx, my, mz = oracle.meniscus_contact(m, d, R, p, qc[0], False, np.empty((0, mn.N_MEN_REC)))
         return np.array([E[1] * mx + E[4] * my + E[7] * mz, E[2] * mx + E[5] * my + E[8] * mz, fx, fy, fz, 0j])
 
     cs = np.zeros((6, 6))
@@ -309,13 +353,12 @@ def test_mobile_analytic_jacobian_is_the_complex_step(mobile):
         qc = q.astype(complex)
         qc[1 + j] += 1e-20j
         cs[:, j] = rim_residual(qc).imag / 1e-20
-    jac = np.zeros((6, 6))
-    mn.meniscus_jacobian(m, d, q, jac)
+    jac = rim_jacobian(m, d, q)
     assert np.abs(cs).max() > 1e4
     assert np.allclose(jac, cs, rtol=1e-9, atol=1e-9 * np.abs(cs).max())
     # whole residual: the solver's analytic Jacobian against the assembly's complex-step reference
     active = assembly.contact_faces(m, d, q)
-    ref = assembly.jacobian(m, d, q, mobile.quadriceps_tone, np.array(load.force, float), np.array(load.moment, float), active)
+    ref = oracle.jacobian(m, d, q, mobile.quadriceps_tone, np.array(load.force, float), np.array(load.moment, float), active)
     _, an, _, _, _ = assembly.residual_jacobian(m, d, q, mobile.quadriceps_tone, np.array(load.force, float), np.array(load.moment, float), True)
     assert np.allclose(an, ref, rtol=1e-7, atol=1e-7 * np.abs(ref).max())
 

@@ -10,9 +10,10 @@ import pytest
 from knee_fmu import contact, load_model
 from knee_fmu.equilibrium import check_jacobian, element_results, potential_energies, residual, residual_and_jacobian, solve_equilibrium
 from knee_fmu.mechanics import assembly
-from knee_fmu.mechanics.contact import active_faces, active_surface_faces, contact_faces, surface_face
+from knee_fmu.mechanics.contact import active_faces, active_surface_faces, contact_faces, surface_heights
 from knee_fmu.mechanics.data import make_data
 from knee_fmu.model import ModelValidationError, default_model_path, pack, surface_cells, surface_nodes
+from tests.oracle import complex_oracle as oracle
 
 MODELS = default_model_path().parent
 SURFACE_MODEL = MODELS / "surface_knee.toml"
@@ -82,18 +83,17 @@ def test_surface_model_loads_and_touches_in_full_extension(surface_model, model)
 def test_surface_bound_contains_the_surface(surface_model):
     """No point of the bicubic surface lies above the culling plane or its cell's maximum (sampled densely)."""
     m = pack(surface_model)
-    d = make_data(m)
     rng = np.random.default_rng(1)
     for ci in (0, 1):
         a, b, c, top, _ = m.surf_bound[ci]
         nx, nz = surface_model.surface_height.shape[1:]
         pts = m.surf_origin[ci] + rng.uniform(0, 1, (20000, 2)) * (np.array([nx - 1, nz - 1]) * m.surf_step)
-        for x, z in pts:
-            ok, d = surface_face(m.surf_h, ci, m.surf_origin[ci, 0], m.surf_origin[ci, 1], m.surf_step, 1.0, (x + 0j, 0j, z + 0j))[:2]
-            if ok:
-                assert d.real - (a + b * x + c * z) <= top + 1e-15
+        heights = surface_heights(m.surf_h, m.surf_origin, m.surf_step, np.full(len(pts), ci, np.int64), np.ascontiguousarray(pts))
+        for (x, z), h in zip(pts, heights):
+            if np.isfinite(h):
+                assert h - (a + b * x + c * z) <= top + 1e-15
                 ix, iz = int((x - m.surf_origin[ci, 0]) // m.surf_step), int((z - m.surf_origin[ci, 1]) // m.surf_step)
-                assert d.real <= m.surf_h[ci, ix, iz, 16] + 1e-15
+                assert h <= m.surf_h[ci, ix, iz, 16] + 1e-15
 
 
 def test_hermite_nodes_reproduce_a_quadratic_on_the_nodes():
@@ -139,7 +139,7 @@ def test_culling_changes_nothing(surface_model):
         depth = contact.face_depths(surface_model, q)
         np.testing.assert_array_equal(active, np.nonzero(depth > 0)[0])
         # bound test alone: the faces it lets through include every contact face, and it rejects most faces
-        ft = [assembly.to_tibia(assembly.pose(m, q.astype(complex)).R, *(c - (m.knee_centre + q[3:6]))) for c in m.face_centre]
+        ft = [oracle.to_tibia(oracle.pose(m, q.astype(complex)).R, *(c - (m.knee_centre + q[3:6]))) for c in m.face_centre]
         culled_total += sum(t[1].real - (m.surf_bound[ci, 0] + m.surf_bound[ci, 1] * t[0].real + m.surf_bound[ci, 2] * t[2].real)
                             > m.surf_bound[ci, 3] for t, ci in zip(ft, m.face_comp))
         for quad in (0.0, 300.0):
@@ -147,8 +147,8 @@ def test_culling_changes_nothing(surface_model):
             for faces in (active, every):
                 lig, con, misc = (np.zeros((m.lig_k.shape[0], assembly.N_LIG_COLS)), np.zeros((2, assembly.N_CON_COLS)),
                                   np.zeros(assembly.N_MISC))
-                Q = assembly.generalized(m, d, q.astype(np.complex128), quad, np.zeros(3), np.zeros(3), faces, assembly.NO_MOMENTS,
-                                        lig, con, misc)
+                Q = oracle.generalized(m, d, q.astype(np.complex128), quad, np.zeros(3), np.zeros(3), faces, oracle.NO_MOMENTS,
+                                       lig, con, misc)
                 outs.append((Q, con, misc))
             np.testing.assert_allclose(outs[0][0], outs[1][0], rtol=1e-12, atol=1e-12)
             np.testing.assert_allclose(outs[0][1], outs[1][1], rtol=1e-12, atol=1e-12)
@@ -228,20 +228,22 @@ def test_extension_keeps_the_data_and_fills_the_rest(surface_model):
 
 
 def test_analytic_surface_jacobian_equals_the_complex_step(surface_model):
-    """jacobian() takes the height-field contact's part analytically; the complex step of the same generalized forces
-    (generalized() with the contact faces) agrees to round-off."""
+    """The oracle's jacobian() takes the height-field contact's part analytically; the complex step of the same
+    generalized forces (the oracle's generalized() with the contact faces) agrees to round-off, and so does the
+    package's evaluate()."""
     m = pack(surface_model)
     d = make_data(m)
     for q in poses(surface_model) + [poses(surface_model)[0] + np.array([0, 0.05, 0.1, 1e-3, 3e-4, -5e-4, 0.002])]:
         active = active_surface_faces(m, d, q)
         assert len(active) > 50
-        jac = assembly.jacobian(m, d, q, 80.0, np.zeros(3), np.array([0.0, 2.0, 0.0]), active)
+        jac = oracle.jacobian(m, d, q, 80.0, np.zeros(3), np.array([0.0, 2.0, 0.0]), active)
+        an = assembly.residual_jacobian(m, d, q, 80.0, np.zeros(3), np.array([0.0, 2.0, 0.0]), True)[1]
         ref = np.zeros((6, 6))
         for j in range(6):
             qj = q.astype(complex)
             qj[1 + j] += 1e-20j
-            Q = assembly.generalized(m, d, qj, 80.0, np.zeros(3), np.array([0.0, 2.0, 0.0]), active, assembly.NO_MOMENTS,
-                                     np.empty((0, assembly.N_LIG_COLS)),
-                                     np.empty((0, assembly.N_CON_COLS)), np.empty(0))
+            Q = oracle.generalized(m, d, qj, 80.0, np.zeros(3), np.array([0.0, 2.0, 0.0]), active, oracle.NO_MOMENTS,
+                                   np.empty((0, assembly.N_LIG_COLS)), np.empty((0, assembly.N_CON_COLS)), np.empty(0))
             ref[:, j] = Q[1:].imag / 1e-20
         np.testing.assert_allclose(jac, ref, rtol=0, atol=1e-12 * np.abs(ref).max())
+        np.testing.assert_allclose(an, ref, rtol=0, atol=1e-12 * np.abs(ref).max())
