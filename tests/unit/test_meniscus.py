@@ -10,6 +10,7 @@ import pytest
 from knee_fmu.equilibrium import TibiaLoad, check_jacobian, potential_energies, solve_equilibrium
 from knee_fmu.mechanics import assembly
 from knee_fmu.mechanics import meniscus as mn
+from knee_fmu.mechanics.contact import contact_faces
 from knee_fmu.mechanics.data import make_data
 from knee_fmu.mechanics.kinematics import tibia_pose
 from knee_fmu.model import ModelValidationError, load_model, pack
@@ -357,7 +358,7 @@ def test_mobile_analytic_jacobian_is_the_complex_step(mobile):
     assert np.abs(cs).max() > 1e4
     assert np.allclose(jac, cs, rtol=1e-9, atol=1e-9 * np.abs(cs).max())
     # whole residual: the solver's analytic Jacobian against the assembly's complex-step reference
-    active = assembly.contact_faces(m, d, q)
+    active = contact_faces(m, d, q)
     ref = oracle.jacobian(m, d, q, mobile.quadriceps_tone, np.array(load.force, float), np.array(load.moment, float), active)
     _, an, _, _, _ = assembly.residual_jacobian(m, d, q, mobile.quadriceps_tone, np.array(load.force, float), np.array(load.moment, float), True)
     assert np.allclose(an, ref, rtol=1e-7, atol=1e-7 * np.abs(ref).max())
