@@ -45,11 +45,11 @@ def poses(model, q):
     The tilt is the patella's rotation about -z (femur frame).
     """
     m = pack(model)
-    q = np.asarray(q, complex)
-    ps = _kin.pose(m, q)
-    tilt = _kin.patella_path(q[6], m.pat_c, m.pat_r, m.pat_ratio, m.pat_lat)[2]
-    return (np.real(np.reshape(ps.R, (3, 3))), np.real(np.array(ps.p)), np.real(np.reshape(ps.E, (3, 3))),
-            np.real(np.array(ps.pole)), float(np.real(tilt)))
+    q = np.asarray(q, float)
+    R, p, e1, e2, _ = _kin.tibia_pose(q, m.knee_centre)
+    pole = _kin.patella_pose(m, float(q[6]))[0]
+    E = np.column_stack([(0.0, 0.0, -1.0), e1, e2])      # columns: flexion, adduction, rotation rate axes
+    return np.reshape(R, (3, 3)), np.array(p), E, np.array(pole), float(_kin.patella_tilt(m, float(q[6])))
 
 
 # contact
@@ -83,19 +83,7 @@ def compartments(record):
 def face_depths(model, q):
     """Penetration depth (m) of every femoral face centre below its tibial surface (plateau plane, or the height field
     along its local normal; -inf over no data) at coordinates q (7,)."""
-    m = pack(model)
-    R, p, _ = _kin.tibia_pose(np.asarray(q, complex), m.knee_centre)
-    if m.surf_kind == 1:
-        out = np.full(len(m.face_comp), -np.inf)
-        for i, (ci, c) in enumerate(zip(m.face_comp, m.face_centre)):
-            t = _con.to_tibia(R, c[0] - p[0], c[1] - p[1], c[2] - p[2])
-            ok, d = _con.surface_face(m.surf_h, ci, m.surf_origin[ci, 0], m.surf_origin[ci, 1], m.surf_step, m.surf_bound[ci, 4], t)[:2]
-            if ok:
-                out[i] = d.real
-        return out
-    rn = _con.plane_normals(R, m.plane_normal)
-    return np.array([_con.face_depth(m.plane_offset[ci], rn[ci], tuple(c), p)[0].real
-                     for ci, c in zip(m.face_comp, m.face_centre)])
+    return _con.face_depths(pack(model), np.asarray(q, float))
 
 
 # ligament bundles
@@ -123,7 +111,7 @@ def wrap_clearance(model, q):
 def potential_energy(model, q):
     """Total strain energy (J) of all bundles at coordinates q (7,)."""
     m = pack(model)
-    return float(np.real(_asm.potential_energy(m, make_data(m), np.asarray(q, complex), 0.0)[0]))
+    return float(_asm.potential_energy(m, make_data(m), np.asarray(q, float), 0.0)[0])
 
 
 # extensor mechanism
