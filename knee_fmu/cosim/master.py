@@ -89,6 +89,9 @@ class _Loop:
         self.t_state += _time.perf_counter() - c0
 
 
+# Longer than 80 lines: instantiate, initialize in dependency order, step and free share one try/finally, so that every
+# failure (at any stage) still frees each FMU as FMI 2.0 allows and returns the points computed so far; the step
+# itself is _macro_step / _roll_back.
 def run_system(desc: SystemDescription, progress: bool = True, infos: dict | None = None) -> CosimResult:
     """Run the co-simulation; returns the CosimResult (also on failure: ``completed`` False).
 

@@ -190,11 +190,22 @@ def validate_system(desc: SystemDescription) -> dict:
     Raises SystemDescriptionError with every problem, each naming the entry
     and listing valid names.
     """
-    from fmpy import read_model_description
-
-    problems = []
-    infos = {}
     names = [f.name for f in desc.fmus]
+    problems = _settings_problems(desc, names)
+    infos = _read_fmus(desc, problems)
+    problems += _connection_problems(desc, names, infos)
+    for pattern in desc.record:
+        fmu = pattern.split(".", 1)[0]
+        if fmu not in names:
+            problems.append(f"output.record {pattern!r}: unknown FMU {fmu!r}; valid: {names}")
+    if problems:
+        raise SystemDescriptionError(problems)
+    return infos
+
+
+def _settings_problems(desc: SystemDescription, names) -> list:
+    """Problems of the [simulation] settings and of the FMU names (each used once)."""
+    problems = []
     for n in {n for n in names if names.count(n) > 1}:
         problems.append(f"fmu name {n!r} used more than once")
     if not (math.isfinite(desc.step) and desc.step > 0):
@@ -209,6 +220,14 @@ def validate_system(desc: SystemDescription) -> dict:
         problems.append(f"simulation.max_iterations must be an integer >= 1, got {desc.max_iterations!r}")
     if not (isinstance(desc.max_halvings, int) and 0 <= desc.max_halvings <= 20):
         problems.append(f"simulation.max_halvings must be an integer in [0, 20], got {desc.max_halvings!r}")
+    return problems
+
+
+def _read_fmus(desc: SystemDescription, problems: list) -> dict:
+    """{fmu name: FmuInfo} of every readable co-simulation FMU; appends the problems of each FMU and its parameters."""
+    from fmpy import read_model_description
+
+    infos = {}
     for spec in desc.fmus:
         if not spec.path.is_file():
             problems.append(f"fmu {spec.name!r}: file not found: {spec.path}")
@@ -235,6 +254,12 @@ def validate_system(desc: SystemDescription) -> dict:
                 problems.append(f"fmu {spec.name!r}: parameter {p!r} is a String, got {value!r}")
             elif v.type in ("Real", "Integer") and (isinstance(value, (str, bool)) or not isinstance(value, (int, float))):
                 problems.append(f"fmu {spec.name!r}: parameter {p!r} is {v.type}, got {value!r}")
+    return infos
+
+
+def _connection_problems(desc: SystemDescription, names, infos) -> list:
+    """Problems of the connections: unknown FMUs or variables, wrong causality or type, an input connected twice."""
+    problems = []
     seen_dst = {}
     for c in desc.connections:
         ok = True
@@ -267,13 +292,7 @@ def validate_system(desc: SystemDescription) -> dict:
             if c.dst in seen_dst:
                 problems.append(f"input {c.dst} is connected twice (from {seen_dst[c.dst]} and {c.src})")
             seen_dst[c.dst] = c.src
-    for pattern in desc.record:
-        fmu = pattern.split(".", 1)[0]
-        if fmu not in names:
-            problems.append(f"output.record {pattern!r}: unknown FMU {fmu!r}; valid: {names}")
-    if problems:
-        raise SystemDescriptionError(problems)
-    return infos
+    return problems
 
 
 def write_build_ssp(ssd_path, fmu_dir, name: str = "gait") -> Path:

@@ -397,6 +397,8 @@ def bench_start(fmu_path: str | Path | None = None, n_warm: int = 3, check_uncac
     }
 
 
+# Longer than 80 lines: the measured loops must run on one FMU instance in this order (the trivial FMU stepped in the
+# same loop, so the ratio is under the same load); the layers run apart in _in_process, the start-up in bench_start.
 def bench_fmu(fmu_path: str | Path | None = None, n_steps: int = 300, n_state: int = 200, include_start: bool = True) -> dict:
     """Median seconds per doStep (with its setReal/getReal) and per getFMUstate+setFMUstate, the trivial FMU's step
     in the same loop and the ratio, and the per-layer split of the knee step.

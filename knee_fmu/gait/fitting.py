@@ -75,6 +75,9 @@ def right_foot_stances(loaded: list) -> list:
     return sorted((on, off, pre, d) for d, pre, on, off in loaded if d <= max(RIGHT_FOOT_COP_DISTANCE, 1.5 * near))
 
 
+# Longer than 80 lines: one fit in the order of its data (period and heel strike, the force set, kinematics harmonics,
+# stance loads); each step is a helper (loaded_stances, estimate_period, fourier_fit, cosine_fit, segment_poses) and the
+# rest is their wiring.
 def fit_cycle(ik: dict, grf: dict, geometry: LegGeometry, reference_height: float,
               body_weight: float | None = None, force_prefix: str | None = None,
               heel_strike: float | None = None, duration: float | None = None,

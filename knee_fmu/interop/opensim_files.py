@@ -90,6 +90,24 @@ def read_table(path, required=()) -> Table:
     required: column labels that must be present (``time`` always is).
     """
     path = Path(path)
+    lines = _read_lines(path)
+    end = next((i for i, l in enumerate(lines) if l.strip().lower() == "endheader"), None)
+    if end is None:
+        raise OpenSimFileError(path, "missing end of header block: no 'endheader' line", line=len(lines))
+    header, name, in_degrees = _read_header(path, lines[:end])
+    labels, label_line = _read_labels(path, lines, end)
+    data, row_lines = _read_rows(path, lines, labels, label_line)
+    _check_against_header(path, lines, header, data, labels, label_line, row_lines)
+    columns = {n: data[:, j].copy() for j, n in enumerate(labels)}
+    for n in required:
+        if n not in columns:
+            raise OpenSimFileError(path, f"required column missing; columns are {labels[:12]}"
+                                   + ("..." if len(labels) > 12 else ""), column=n)
+    return Table(path, columns, in_degrees, header, name)
+
+
+def _read_lines(path: Path) -> list:
+    """The file's lines; OpenSimFileError when it is missing, unreadable or empty."""
     if not path.is_file():
         raise OpenSimFileError(path, "file not found" if not path.exists() else "not a regular file")
     try:
@@ -99,11 +117,14 @@ def read_table(path, required=()) -> Table:
     lines = text.splitlines()
     if not any(l.strip() for l in lines):
         raise OpenSimFileError(path, "file is empty")
-    end = next((i for i, l in enumerate(lines) if l.strip().lower() == "endheader"), None)
-    if end is None:
-        raise OpenSimFileError(path, "missing end of header block: no 'endheader' line", line=len(lines))
+    return lines
+
+
+def _read_header(path: Path, head: list):
+    """(header entries {lower-case key: text}, the table's name (first line), inDegrees as bool or None) of the lines
+    before ``endheader``."""
     header, name = {}, ""
-    for i, l in enumerate(lines[:end]):
+    for i, l in enumerate(head):
         entry = _header_entry(l)
         if entry is not None:
             header[entry[0]] = entry[1]
@@ -113,9 +134,14 @@ def read_table(path, required=()) -> Table:
     if "indegrees" in header:
         v = header["indegrees"].lower()
         if v not in ("yes", "no"):
-            line = next(i for i, l in enumerate(lines[:end]) if l.strip().lower().startswith("indegrees")) + 1
+            line = next(i for i, l in enumerate(head) if l.strip().lower().startswith("indegrees")) + 1
             raise OpenSimFileError(path, f"inDegrees must be 'yes' or 'no', got {header['indegrees']!r}", line=line)
         in_degrees = v == "yes"
+    return header, name, in_degrees
+
+
+def _read_labels(path: Path, lines: list, end: int):
+    """(column labels, 0-based index of their line) after the ``endheader`` line ``end``: first ``time``, none twice."""
     label_line = end + 1
     while label_line < len(lines) and not lines[label_line].strip():
         label_line += 1
@@ -129,6 +155,11 @@ def read_table(path, required=()) -> Table:
     dup = next((n for n in labels if labels.count(n) > 1), None)
     if dup is not None:
         raise OpenSimFileError(path, "column label appears more than once", line=label_line + 1, column=dup)
+    return labels, label_line
+
+
+def _read_rows(path: Path, lines: list, labels: list, label_line: int):
+    """(data (n_rows, n_columns), 0-based line index of each data row): numbers only, one per column, all finite."""
     rows, row_lines = [], []     # row_lines: 0-based line index of each data row (blank lines skipped)
     for i in range(label_line + 1, len(lines)):
         cells = _split(lines[i])
@@ -151,8 +182,13 @@ def read_table(path, required=()) -> Table:
         r, j = bad[0]
         raise OpenSimFileError(path, f"non-finite value {_cell(lines, row_lines[r], j)!r}", line=row_lines[r] + 1,
                                column=labels[j])
-    if "nrows" in header and _is_number(header["nrows"]) and int(float(header["nrows"])) != len(rows):
-        raise OpenSimFileError(path, f"header says nRows={header['nrows']} but {len(rows)} data rows follow "
+    return data, row_lines
+
+
+def _check_against_header(path, lines, header, data, labels, label_line, row_lines):
+    """nRows/nColumns as the header says, and time increasing."""
+    if "nrows" in header and _is_number(header["nrows"]) and int(float(header["nrows"])) != len(data):
+        raise OpenSimFileError(path, f"header says nRows={header['nrows']} but {len(data)} data rows follow "
                                      "(truncated file?)", line=len(lines))
     if "ncolumns" in header and _is_number(header["ncolumns"]) and int(float(header["ncolumns"])) != len(labels):
         raise OpenSimFileError(path, f"header says nColumns={header['ncolumns']} but {len(labels)} column labels",
@@ -161,12 +197,6 @@ def read_table(path, required=()) -> Table:
         r = int(np.flatnonzero(np.diff(data[:, 0]) <= 0)[0]) + 1
         raise OpenSimFileError(path, f"time must increase, got {_cell(lines, row_lines[r], 0)} after "
                                      f"{_cell(lines, row_lines[r - 1], 0)}", line=row_lines[r] + 1, column="time")
-    columns = {n: data[:, j].copy() for j, n in enumerate(labels)}
-    for n in required:
-        if n not in columns:
-            raise OpenSimFileError(path, f"required column missing; columns are {labels[:12]}"
-                                   + ("..." if len(labels) > 12 else ""), column=n)
-    return Table(path, columns, in_degrees, header, name)
 
 
 def _cell(lines, i: int, j: int) -> str:

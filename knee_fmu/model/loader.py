@@ -636,6 +636,9 @@ def check_battery_range(model):
             f"[{need_lo:g}, {need_hi:g}] to run validate, calibrate or sensitivity"])
 
 
+# Longer than 80 lines: one pass over the model file's tables in the file's order, every problem collected with its field
+# and allowed range before one ModelValidationError; the checks themselves live in _Reader and the per-table helpers
+# (_read_meniscus, _load_height_field, _meniscus_geometry). Splitting it by table waits for the Packed rework under way.
 def load_model(path=None, femur_surface=None) -> KneeModel:
     """Load and validate a knee model data file (TOML).
 

@@ -397,8 +397,7 @@ def gait_figures(result: CosimResult, body_mass: float, gait="Gait", knee="Knee"
     rotations (deg) and translations (mm) on separate axes; quadriceps_force.png: force (N) and
     unbalanced flexor moment (N.m) on separate axes. Toe-off is marked on every panel.
     """
-    from ..core import literature as lit
-    from .plotting import COMPARTMENT_COLORS, LEGEND_FONTSIZE, LITERATURE_COLOR, bundle_style, grouped, panel_grid, pyplot
+    from .plotting import pyplot
 
     plt = pyplot()
     bw = body_weight(body_mass)
@@ -414,17 +413,44 @@ def gait_figures(result: CosimResult, body_mass: float, gait="Gait", knee="Knee"
     if phase is not None and np.any(np.diff(phase) < 0):   # several cycles: plot against time
         x, xlabel = t, "time (s)"
     stance = _col(result, f"{gait}.gait.in_stance")
-    toe_off, heel_strike = _events(x, stance)
+    panels = _Panels(x, xlabel, *_events(x, stance))
 
-    def finish(ax, ylabel, title, ncol=2):
-        _mark_events(ax, toe_off, heel_strike)
-        ax.set_xlabel(xlabel)
+    pt = _col(result, f"{knee}.patellar_tendon.force")
+    for name, fig in (("contact_bw.png", _contact_figure(plt, panels, result, stance, bw, body_mass, gait, knee)),
+                      ("ligament_forces.png", _ligament_figure(plt, panels, result, pt, knee)),
+                      ("secondary_kinematics.png", _kinematics_figure(plt, panels, result, knee)),
+                      ("quadriceps_force.png", _quadriceps_figure(plt, panels, result, pt, gait)),
+                      ("muscle_forces.png", _muscle_figure(plt, panels, result, gait))):
+        if fig is not None:
+            figs[name] = fig
+    return figs
+
+
+class _Panels:
+    """What every gait panel shares: the x axis (gait cycle % or time, its label) and the gait events on it."""
+
+    def __init__(self, x, xlabel, toe_off, heel_strike):
+        self.x, self.xlabel, self.toe_off, self.heel_strike = x, xlabel, toe_off, heel_strike
+
+    def finish(self, ax, ylabel, title, ncol=2):
+        """Events, labels, grid and a legend below the axes (so it never hides a curve or a literature band)."""
+        from .plotting import LEGEND_FONTSIZE
+
+        _mark_events(ax, self.toe_off, self.heel_strike)
+        ax.set_xlabel(self.xlabel)
         ax.set_ylabel(ylabel)
         ax.set_title(title)
         ax.grid(alpha=0.3)
         # below the axes, so the legend never hides a curve or a literature band
         ax.legend(fontsize=LEGEND_FONTSIZE, ncol=ncol, loc="upper center", bbox_to_anchor=(0.5, -0.16), frameon=False)
 
+
+def _contact_figure(plt, panels, result, stance, bw, body_mass, gait, knee):
+    """contact_bw.png: medial/lateral/total contact (BW) with the implant data's stance-peak band and swing value."""
+    from ..core import literature as lit
+    from .plotting import COMPARTMENT_COLORS, LITERATURE_COLOR
+
+    x, finish, t = panels.x, panels.finish, result.array("time")
     med, lat = _col(result, f"{knee}.contact.medial.force"), _col(result, f"{knee}.contact.lateral.force")
     if med is not None and lat is not None:
         f, ax = plt.subplots(figsize=(8.5, 6.4))
@@ -457,10 +483,17 @@ def gait_figures(result: CosimResult, body_mass: float, gait="Gait", knee="Knee"
         finish(ax, f"tibiofemoral contact force (BW), 1 BW = {body_mass:.1f} kg x g",
                "Tibiofemoral contact force: model and instrumented-implant data\n"
                "(toe-off and heel strike from the gait FMU's in_stance)", ncol=1)
-        figs["contact_bw.png"] = f
+        return f
+    return None
+
+
+def _ligament_figure(plt, panels, result, pt, knee):
+    """ligament_forces.png: bundle forces (N), one panel per ligament."""
+    from .plotting import bundle_style, grouped, panel_grid
+
+    x, finish = panels.x, panels.finish
     ligs = {k.split(".")[2]: result.array(k) for k in result.columns
             if k.startswith(f"{knee}.ligament.") and k.endswith(".force")}
-    pt = _col(result, f"{knee}.patellar_tendon.force")
     if ligs:
         groups = grouped(ligs)
         f, axes = panel_grid(plt, len(groups), ncols=3, panel_size=(5.0, 4.3), sharex=False)
@@ -471,7 +504,15 @@ def gait_figures(result: CosimResult, body_mass: float, gait="Gait", knee="Knee"
                 ax.plot(x, ligs[n], lw=1.3, **bundle_style(n))
             finish(ax, "bundle force (N)", title, ncol=2)
         f.suptitle("Ligament bundle forces in the gait cycle (one panel per ligament; toe-off and heel strike from the gait FMU's in_stance)")
-        figs["ligament_forces.png"] = f
+        return f
+    return None
+
+
+def _kinematics_figure(plt, panels, result, knee):
+    """secondary_kinematics.png: rotations (deg) and translations (mm) of the tibia, on separate axes."""
+    from .plotting import panel_grid
+
+    x, finish = panels.x, panels.finish
     rot = [(n, _col(result, f"{knee}.tibia.{n}")) for n in ("adduction", "internal_rotation")]
     tra = [(n, _col(result, f"{knee}.tibia.{n}")) for n in ("anterior", "superior", "lateral")]
     rot, tra = [(n, y) for n, y in rot if y is not None], [(n, y) for n, y in tra if y is not None]
@@ -484,7 +525,15 @@ def gait_figures(result: CosimResult, body_mass: float, gait="Gait", knee="Knee"
             axes[1].plot(x, 1000 * y, lw=1.3, label=f"tibia {n}")
         finish(axes[1], "translation (mm)", "tibia translations (femur frame)")
         f.suptitle("Secondary tibiofemoral kinematics (toe-off and heel strike from the gait FMU's in_stance)")
-        figs["secondary_kinematics.png"] = f
+        return f
+    return None
+
+
+def _quadriceps_figure(plt, panels, result, pt, gait):
+    """quadriceps_force.png: quadriceps force (N) and the unbalanced flexor moment (N.m), on separate axes."""
+    from .plotting import panel_grid
+
+    x, finish = panels.x, panels.finish
     q = _col(result, f"{gait}.quadriceps.force")
     if q is not None:
         fm = _col(result, f"{gait}.gait.unbalanced_flexor_moment")
@@ -497,7 +546,15 @@ def gait_figures(result: CosimResult, body_mass: float, gait="Gait", knee="Knee"
             axes[1].plot(x, fm, color="tab:purple", lw=1.3, label="unbalanced flexor moment")
             axes[1].axhline(0, color="k", lw=0.6)
             finish(axes[1], "moment (N.m)", "Knee flexor moment the quadriceps could not balance")
-        figs["quadriceps_force.png"] = f
+        return f
+    return None
+
+
+def _muscle_figure(plt, panels, result, gait):
+    """muscle_forces.png: each recorded muscle's force (N), one panel each (switched-off muscles named in the title)."""
+    from .plotting import panel_grid
+
+    x, finish = panels.x, panels.finish
     muscles = [(m, _col(result, f"{gait}.{m}.force")) for m in MUSCLES]
     off = [m for m, y in muscles if y is not None and not np.any(y != 0)]     # recorded but switched off: 0 N throughout
     muscles = [(m, y) for m, y in muscles if y is not None and m not in off]
@@ -508,8 +565,8 @@ def gait_figures(result: CosimResult, body_mass: float, gait="Gait", knee="Knee"
             finish(ax, "force (N)", m.replace("_", " "), ncol=1)
         f.suptitle("Muscle forces of the gait model (toe-off and heel strike from the gait FMU's in_stance)"
                    + (f"; 0 N throughout: {', '.join(m.replace('_', ' ') for m in off)}" if off else ""))
-        figs["muscle_forces.png"] = f
-    return figs
+        return f
+    return None
 
 
 def _contact_rows(s: dict, f) -> list:

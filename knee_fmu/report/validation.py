@@ -232,6 +232,22 @@ def write_validation(model, battery, out_dir, wall_s=None, compare=(), stiffness
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     series = battery.passive.series(model)
+    _write_tables(out, series, battery)
+    doc, measures = _validation_doc(model, battery, series, wall_s, compare, stiffness_s, compile_s)
+    (out / "validation.json").write_text(json.dumps(doc, indent=1))
+    plots = write_plots(model, battery, out)
+    if compare:
+        from .plotting import save
+
+        plots.append(save(comparison_figure([(model, battery)] + [(c[0], c[1]) for c in compare]), out / "model_comparison.png"))
+    md = _report_lines(model, battery, series, doc, measures, wall_s, compile_s)
+    md += [f"![{p.stem}]({p.name})" for p in plots]
+    (out / "report.md").write_text("\n".join(md) + "\n")
+    return out / "validation.json"
+
+
+def _write_tables(out, series, battery):
+    """passive_flexion.csv (the passive series) and laxity.csv (one row per laxity case) into out."""
     with open(out / "passive_flexion.csv", "w", newline="") as fh:
         w = csv.writer(fh)
         keys = list(series)
@@ -243,6 +259,10 @@ def write_validation(model, battery, out_dir, wall_s=None, compare=(), stiffness
         w.writerow(["case", "angle_deg", "value", "unit", "most_strained", "max_strain_pct"])
         for x in battery.laxity:
             w.writerow([x.case, f"{x.angle_deg:.0f}", f"{x.value:.6g}", x.unit, x.most_strained, f"{100 * x.max_strain:.4g}"])
+
+
+def _validation_doc(model, battery, series, wall_s, compare, stiffness_s, compile_s):
+    """(validation.json's content, the measures of this model and of the compared ones)."""
     inside = sum(r["inside"] for r in battery.rows)
     checks = constraint_checks(model, battery)
     profile = passive_profile(model, battery)
@@ -262,12 +282,13 @@ def write_validation(model, battery, out_dir, wall_s=None, compare=(), stiffness
     measures = [model_measures(model, battery, wall_s, stiffness_s)] + [model_measures(*c) for c in compare]
     doc["measures"] = measures[0]
     doc["compare"] = measures[1:]
-    (out / "validation.json").write_text(json.dumps(doc, indent=1))
-    plots = write_plots(model, battery, out)
-    if compare:
-        from .plotting import save
+    return doc, measures
 
-        plots.append(save(comparison_figure([(model, battery)] + [(c[0], c[1]) for c in compare]), out / "model_comparison.png"))
+
+def _report_lines(model, battery, series, doc, measures, wall_s, compile_s):
+    """report.md's lines before the figures: the battery table, the constraints, the passive profile and, with
+    compared models, the side-by-side tables."""
+    inside, checks, profile = doc["rows_inside"], doc["constraints"], doc["passive_profile"]
     kinds = model_kinds(model)
     md = ["# knee_fmu validation battery\n",
           f"Model file `{model.source}`; tibial contact: {kinds['contact_text']}; menisci: {kinds['meniscus_text']}. "
@@ -294,7 +315,7 @@ def write_validation(model, battery, out_dir, wall_s=None, compare=(), stiffness
           + ", ".join(f"{p:.1f} MPa ({k})" for k, p in lit.CADAVER_MEAN_PRESSURE_MPA.items()) + "; peak "
           + ", ".join(f"{p:g} MPa ({k})" for k, p in lit.CADAVER_CONTACT["peak_pressure_MPa"].items()) + ".\n",
           profile_table(profile), "\n"]
-    if compare:
+    if len(measures) > 1:
         md += [f"## Side by side: {', '.join(m['name'] for m in measures)}\n",
                "Each model runs the same battery and the same physiological constraints; pressures are each model's "
                "contact (cartilage, and the meniscal rims where its menisci row names them), for scale: "
@@ -309,9 +330,7 @@ def write_validation(model, battery, out_dir, wall_s=None, compare=(), stiffness
                        f"{r['case']} {'all' if r['angle_deg'] is None else format(r['angle_deg'], '.0f')}"
                        + (f" ({r['model']:.2f} {r['unit']}, range {r['lit_min']:g} to {r['lit_max']:g})" if r["model"] is not None else " (no solve)")
                        for r in m["rows_outside"]) or "none") + "\n"]
-    md += [f"![{p.stem}]({p.name})" for p in plots]
-    (out / "report.md").write_text("\n".join(md) + "\n")
-    return out / "validation.json"
+    return md
 
 
 LAXITY_PANELS = ((("anterior_100N", "posterior_100N"), "AP drawer, 100 N", "tibial translation (mm)"),

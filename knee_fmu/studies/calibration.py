@@ -395,6 +395,9 @@ def default_calibrated_path():
     return default_model_path().parent / "calibrated_knee.toml"
 
 
+# Longer than 80 lines: the study's steps in the order a reader checks them (options, nominal battery, the fit on the
+# study's runner, the written file reloaded and its battery, the verdict, calibration.json); the work is in Objective,
+# Variables, before_after, worse_than_start and write_calibration_report.
 def run_calibration(model=None, out="calibration_out", model_out=None, bundles=None, fit_stiffness=False, bounds="table1",
                     pull=PULL_WEIGHT, max_nfev=25, margin=0.0, plan: ExecutionPlan | None = None, progress=True, runner: Runner | None = None,
                     method="least_squares", maxiter=20, popsize=8, seed=1, row_weights=None, constraints=True, fit_tone=False,

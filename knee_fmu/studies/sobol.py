@@ -174,6 +174,9 @@ def compare_rankings(parameters, outcomes, ST, r, k=TOP_K):
     return out
 
 
+# Longer than 80 lines: option checks before any sample, the Saltelli samples on the study's runner (resumable store),
+# then the indices and sobol.json, in one place so a resumed run takes the same path; the pieces are check_*, run_saltelli,
+# compare_rankings, write_sobol_report and write_sobol_figure.
 def run_sobol(model=None, out="sobol_out", base_n=DEFAULT_BASE_N, seed=1, parameters=None, outcomes=None, plan: ExecutionPlan | None = None,
               from_mc=None, top_k=8, mc=None, num_resamples=200, conf_level=0.95, sd_stiffness=SD_STIFFNESS,
               sd_slack=SD_SLACK_LENGTH, progress=True, runner: Runner | None = None):
