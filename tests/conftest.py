@@ -41,6 +41,42 @@ def model():
 
 
 @pytest.fixture(scope="session")
+def surface_model():
+    """models/surface_knee.toml: the tibial height field (no menisci), loaded once per session."""
+    from knee_fmu import load_model
+
+    return load_model(ROOT / "models" / "surface_knee.toml")
+
+
+@pytest.fixture(scope="session")
+def meniscus_model():
+    """models/meniscus_knee.toml, loaded once per session."""
+    from knee_fmu import load_model
+
+    return load_model(ROOT / "models" / "meniscus_knee.toml")
+
+
+@pytest.fixture(scope="session")
+def default_model():
+    """models/default_knee.toml (meniscal rims), loaded once per session."""
+    from knee_fmu import load_model
+
+    return load_model()
+
+
+@pytest.fixture(scope="session")
+def small_battery(model):
+    """A small battery of the planes knee, shared by the figure and report tests: passive flexion every 5 deg, every
+    laxity case at 0 and 90 deg."""
+    from knee_fmu.solve.protocols import LOAD_CASES, Battery, laxity_test, passive_flexion, report_rows
+
+    passive = passive_flexion(model, step_deg=5.0)
+    by_angle = {float(a): r for a, r in zip(passive.angles_deg, passive.results)}
+    laxity = [laxity_test(model, by_angle[float(a)], case) for case in LOAD_CASES for a in (0, 90)]
+    return Battery(passive, laxity, report_rows(model, passive, laxity))
+
+
+@pytest.fixture(scope="session")
 def unloaded_30(model):
     import numpy as np
 

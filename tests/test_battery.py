@@ -15,6 +15,7 @@ def battery(model):
     return run_battery(model)
 
 
+@pytest.mark.integration   # end to end: the whole validation report with its figures
 def test_battery_rows_match_report(model, battery, tmp_path):
     path = write_validation(model, battery, tmp_path)
     doc = json.loads(path.read_text())

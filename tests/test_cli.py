@@ -12,6 +12,8 @@ from pathlib import Path
 
 import pytest
 
+pytestmark = pytest.mark.integration   # every test runs knee-fmu as a program (a subprocess of the installed script)
+
 SUBCOMMANDS = (["validate"], ["bench"], ["solve"], ["sensitivity"], ["sensitivity", "mc"], ["sensitivity", "sobol"],
                ["calibrate"])
 

@@ -45,6 +45,7 @@ def measured():
     return out
 
 
+@pytest.mark.integration   # documents against the full battery of every model file
 @pytest.mark.parametrize("name", sorted(readme_model_rows()))
 def test_readme_model_table_matches_the_battery(name, measured):
     row = readme_model_rows()[name]
@@ -55,6 +56,7 @@ def test_readme_model_table_matches_the_battery(name, measured):
     assert float(row["ir"]) == pytest.approx(m["ir_change_deg"], abs=0.051)
 
 
+@pytest.mark.integration   # documents against the full battery of every model file
 def test_readme_default_paragraph(measured):
     _, m = measured["default_knee.toml"]
     rows = re.search(r"With the default model, (\d+) of the battery's (\d+) comparisons", README)

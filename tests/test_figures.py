@@ -54,13 +54,6 @@ def check_figure(fig, n_panels, legends=True, categorical=False):
     return out
 
 
-@pytest.fixture(scope="module")
-def small_battery(model):
-    from knee_fmu.solve.protocols import Battery, laxity_test, passive_flexion, report_rows
-
-    return _battery(model, passive_flexion, laxity_test, report_rows, Battery)
-
-
 def _battery(model, passive_flexion, laxity_test, report_rows, Battery):
     from knee_fmu.solve.protocols import LOAD_CASES
 

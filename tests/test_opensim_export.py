@@ -105,6 +105,7 @@ def _default_state_checks(osim, model, path, at_rest=True):
     return m
 
 
+@pytest.mark.integration   # cross-tool: builds and evaluates the exported model in OpenSim
 def test_planes_default_state_is_the_unloaded_equilibrium(osim, planes, planes_file):
     m = _default_state_checks(osim, planes, planes_file)
     assert m.getName() == "planes_knee"
@@ -113,6 +114,7 @@ def test_planes_default_state_is_the_unloaded_equilibrium(osim, planes, planes_f
     assert all(f"{c}_damping" in names for c in ox.TF_COORDINATES + (ox.PF_COORDINATE,)), "dampers on by default"
 
 
+@pytest.mark.integration   # cross-tool: builds and evaluates the exported model in OpenSim
 def test_default_knee_exports_its_rims(osim, default, tmp_path):
     path = ox.export_osim(default, tmp_path / "default.osim")
     assert (tmp_path / "rim_medial.obj").is_file() and (tmp_path / "rim_lateral.obj").is_file()
@@ -122,6 +124,7 @@ def test_default_knee_exports_its_rims(osim, default, tmp_path):
         assert m.getForceSet().get(f"meniscus_{side}").getConcreteClassName() == "ElasticFoundationForce"
 
 
+@pytest.mark.integration   # cross-tool: builds and evaluates the exported model in OpenSim
 def test_patella_path_is_finite_outside_its_range(osim, planes, planes_file):
     m = osim.Model(str(planes_file))
     state = m.initSystem()
@@ -148,6 +151,7 @@ def test_patella_path_is_finite_outside_its_range(osim, planes, planes_file):
             ox.check_state(planes, ox.coordinate_values(m, state))
 
 
+@pytest.mark.integration   # cross-tool: builds and evaluates the exported model in OpenSim
 def test_export_refuses_to_overwrite(osim, planes, tmp_path, capsys):
     from knee_fmu.cli.main import main
 
@@ -228,6 +232,7 @@ def _pose(m, state, body):
     return np.array([[X.R().get(i, j) for j in range(3)] for i in range(3)]), np.array([X.p().get(i) for i in range(3)])
 
 
+@pytest.mark.integration   # cross-tool: builds and evaluates the exported model in OpenSim
 def test_rims_follow_flexion(osim, default, tmp_path):
     """The rim bodies move with flexion as the project's rim centres do (coupled to knee_flex_r), along the plane."""
     from knee_fmu.mechanics.meniscus import MEN_DCX, MEN_DCZ

@@ -52,6 +52,7 @@ def refused(argv, capsys, *expected):
     return err
 
 
+@pytest.mark.integration   # end to end: whole commands (validate, calibrate, studies) and their reruns
 def test_validate_bad_input_keeps_good_results(tmp_path, capsys):
     out = tmp_path / "validation_out"
     assert main(["validate", "--model", PLANES, "--no-compare", "--out", str(out)]) == 0
@@ -75,6 +76,7 @@ def test_validate_bad_input_keeps_good_results(tmp_path, capsys):
     assert set(snapshot(out)) == set(good)
 
 
+@pytest.mark.integration   # end to end: whole commands (validate, calibrate, studies) and their reruns
 def test_validate_refuses_a_folder_it_did_not_write(tmp_path, capsys):
     out = tmp_path / "mine"
     out.mkdir()
@@ -86,6 +88,7 @@ def test_validate_refuses_a_folder_it_did_not_write(tmp_path, capsys):
 CAL = ["calibrate", "--model", PLANES, "--bundles", "aACL", "--max-nfev", "1", *SERIAL]
 
 
+@pytest.mark.integration   # end to end: whole commands (validate, calibrate, studies) and their reruns
 def test_calibrate_bad_input_keeps_good_results(tmp_path, capsys):
     out = tmp_path / "cal_out"
     assert main([*CAL, "--out", str(out), "--accept-worse"]) == 0
@@ -113,6 +116,7 @@ def test_calibrate_bad_input_keeps_good_results(tmp_path, capsys):
 MC = ["sensitivity", "mc", "--model", PLANES, "--n", "2", "--parameters", "aACL.stiffness", "--no-plots", *SERIAL]
 
 
+@pytest.mark.integration   # end to end: whole commands (validate, calibrate, studies) and their reruns
 def test_monte_carlo_bad_input_keeps_good_results_and_resumes(tmp_path, capsys):
     out = tmp_path / "mc_out"
     assert main([*MC, "--out", str(out)]) == 0
@@ -139,6 +143,7 @@ def sobol(parameters="aACL.stiffness,pACL.stiffness"):
     return ["sensitivity", "sobol", "--model", PLANES, "--base-n", "4", "--parameters", parameters, "--num-resamples", "10", *SERIAL]
 
 
+@pytest.mark.integration   # end to end: whole commands (validate, calibrate, studies) and their reruns
 def test_sobol_bad_input_keeps_good_results(tmp_path, capsys):
     out = tmp_path / "sobol_out"
     assert main([*sobol(), "--out", str(out)]) == 0

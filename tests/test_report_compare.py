@@ -13,13 +13,10 @@ ANGLES = (0, 90)
 
 
 @pytest.fixture(scope="module")
-def small(model):
-    from knee_fmu.solve.protocols import LOAD_CASES, Battery, laxity_test, passive_flexion, report_rows
-
-    passive = passive_flexion(model, step_deg=5.0)
-    by_angle = {float(a): r for a, r in zip(passive.angles_deg, passive.results)}
-    laxity = [laxity_test(model, by_angle[float(a)], case) for case in LOAD_CASES for a in ANGLES]
-    return Battery(passive, laxity, report_rows(model, passive, laxity))
+def small(small_battery):
+    """conftest's small battery (laxity at ANGLES)."""
+    assert {float(x.angle_deg) for x in small_battery.laxity} == {float(a) for a in ANGLES}
+    return small_battery
 
 
 def test_measures_agree_with_the_battery(model, small):
@@ -64,6 +61,7 @@ def test_comparison_table_one_column_per_model(model, small):
     assert f"{ms[0]['ir_change_deg']:+.1f} deg" in lines[0]
 
 
+@pytest.mark.integration   # end to end: the whole report with its figures
 def test_write_validation_with_a_comparison(model, small, tmp_path):
     import json
 

@@ -48,6 +48,7 @@ def test_secant_of_a_failed_end_is_nan(rc):
     assert rc.secant(x, y, reduced=True) == (2.0, 1.0)      # the outermost pair that both converged: +/-1
 
 
+@pytest.mark.integration   # end to end: the command writes its curves, table and figure
 def test_cli_writes_table_csv_and_png(tmp_path):
     out = tmp_path / "rc"
     p = subprocess.run([sys.executable, str(ROOT / "tools" / "restraint_curves.py"), "--out", str(out), "--model", "planes",

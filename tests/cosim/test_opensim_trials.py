@@ -184,6 +184,7 @@ def test_measured_equal_to_the_model_gives_zero_error(tmp_path):
     assert c["stance_medial_share"]["model"] == pytest.approx(c["stance_medial_share"]["measured"], abs=1e-4)
 
 
+@pytest.mark.integration   # end to end: gait reports and figures from trial files
 def test_measured_offset_gives_its_rms_and_a_plot(tmp_path):
     res, meas, hs, dur = _result_and_measured(tmp_path, shift=100.0)
     c = compare_measured_contact(res, meas, hs, dur, 70.0)
@@ -216,6 +217,7 @@ def test_measured_file_errors_name_line_and_column(tmp_path, text, words):
 
 # ---------------------------------------------------------------- reports with whatever names came in
 
+@pytest.mark.integration   # end to end: gait reports and figures from trial files
 def test_trial_comparison_and_figure_with_gait2392_names(tmp_path):
     from knee_fmu.interop.opensim_files import write_table
     from tests.test_figures import _gait_result
@@ -238,6 +240,7 @@ def test_trial_comparison_and_figure_with_gait2392_names(tmp_path):
     assert (tmp_path / "out" / "trial_kinematics.png").is_file() and s["completed"]
 
 
+@pytest.mark.integration   # end to end: gait reports and figures from trial files
 def test_report_says_the_model_and_its_menisci(tmp_path):
     from tests.test_figures import _gait_result
 
@@ -256,6 +259,7 @@ def test_report_says_the_model_and_its_menisci(tmp_path):
             assert not re.search(r"issue [0-9]", p.read_text()), p
 
 
+@pytest.mark.integration   # end to end: gait reports and figures from trial files
 def test_swing_peak_above_the_stance_peak_is_flagged(tmp_path):
     from tests.test_figures import _gait_result
 
@@ -382,6 +386,7 @@ def test_jw_trial_end_to_end_with_measured_contact(tmp_path_factory, tmp_path):
 
 # ---------------------------------------------------------------- the output folder (the master replaced by a stand-in)
 
+@pytest.mark.integration   # end to end: gait reports and figures from trial files
 def test_results_replace_out_only_when_the_run_completes(tmp_path, monkeypatch, capsys):
     from knee_fmu.cosim.results import CosimResult
     from tests.test_figures import _gait_result

@@ -76,6 +76,7 @@ def test_skipped_with_a_reason(tmp_path):
     assert set(part["coordinates"]) == {"knee_add_r", "knee_rot_r", "knee_tz_r"}
 
 
+@pytest.mark.integration   # end to end: the gait report with its figures
 def test_summary_and_figure(tmp_path):
     res = _result()
     ik = _trial(tmp_path / "ik.mot", res)

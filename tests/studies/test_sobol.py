@@ -30,6 +30,7 @@ def ishigami(tmp_path_factory):
                             base_n=1024, seed=2, progress=False)
 
 
+@pytest.mark.integration   # a study: 5120 Saltelli samples, or the knee study with its report
 def test_ishigami_indices(ishigami):
     idx, X, Y, rows = ishigami
     assert X.shape == (1024 * 5, 3) and len(rows) == X.shape[0]
@@ -40,6 +41,7 @@ def test_ishigami_indices(ishigami):
     assert np.allclose(idx["S1"][1], [1, 0, 0], atol=0.02) and np.allclose(idx["ST"][1], [1, 0, 0], atol=0.02)
 
 
+@pytest.mark.integration   # a study: 5120 Saltelli samples, or the knee study with its report
 def test_missing_values_drop_whole_blocks(ishigami):
     idx, X, Y, rows = ishigami
     Y = Y[:, :1].copy()
@@ -49,6 +51,7 @@ def test_missing_values_drop_whole_blocks(ishigami):
     assert np.allclose(res["S1"][0], S1_TRUE, atol=0.06) and np.allclose(res["ST"][0], ST_TRUE, atol=0.06)
 
 
+@pytest.mark.integration   # a study: 5120 Saltelli samples, or the knee study with its report
 def test_knee_sobol_tiny(model, tmp_path):
     """Two parameters, base N 4 (16 batteries): the file has S1, ST and their confidence intervals."""
     doc = run_sobol(model, out=tmp_path, base_n=4, seed=1, parameters=["aACL.slack_length", "LCL.stiffness"],

@@ -6,14 +6,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from knee_fmu import load_model, solve_equilibrium
+from knee_fmu import solve_equilibrium
 from knee_fmu.cli.main import solve_report
 from knee_fmu.solve.outputs import fmu_outputs, output_names
 
 
 @pytest.fixture(scope="module")
-def rims():
-    return load_model()            # the default: meniscus.kind = "rim"
+def rims(default_model):
+    return default_model           # the default: meniscus.kind = "rim"
 
 
 def test_rims_carry_part_of_the_loaded_contact(rims):

@@ -5,28 +5,14 @@ compiled Newton's independence of the candidate cache."""
 import numpy as np
 import pytest
 
-from knee_fmu import load_model
 from knee_fmu.mechanics import assembly
 from knee_fmu.mechanics import contact as kc
 from knee_fmu.mechanics.data import make_data
 from knee_fmu.mechanics.ligaments import sphere_wrap
 from knee_fmu.mechanics.newton import newton
-from knee_fmu.model.loader import default_model_path, pack
+from knee_fmu.model.loader import pack
 from knee_fmu.solve import elements as contact
 from knee_fmu.solve.equilibrium import MOMENT_WEIGHT, STEP_LIMIT, TibiaLoad, solve_equilibrium
-
-SURFACE_MODEL = default_model_path().parent / "surface_knee.toml"
-MENISCUS_MODEL = default_model_path().parent / "meniscus_knee.toml"
-
-
-@pytest.fixture(scope="module")
-def surface_model():
-    return load_model(SURFACE_MODEL)
-
-
-@pytest.fixture(scope="module")
-def meniscus_model():
-    return load_model(MENISCUS_MODEL)
 
 
 def pose_walk(model, seed=1):
@@ -184,6 +170,7 @@ def test_solve_with_load_converges_to_a_zero_residual(model):
     assert res.converged and res.iterations <= 12 and res.residual < 1e-3
 
 
+@pytest.mark.integration   # 150 moves with solves on each model: a long walk, the short checks below stay in the unit run
 @pytest.mark.parametrize("which", ["planes", "height_field"])
 def test_culling_over_a_random_walk_of_small_moves(model, surface_model, which):
     """Many moves each within the candidates' bound, drifting far in total: reuse and rescans both exact."""

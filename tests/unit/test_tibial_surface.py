@@ -19,11 +19,6 @@ MODELS = default_model_path().parent
 SURFACE_MODEL = MODELS / "surface_knee.toml"
 
 
-@pytest.fixture(scope="module")
-def surface_model():
-    return load_model(SURFACE_MODEL)
-
-
 def plane_field(model, normals, offsets, step=0.001):
     """The model with a height field sampled from planes n . x = offset (tibia frame), one per compartment, on a grid
     covering every femoral face; its plane law uses the same planes."""
