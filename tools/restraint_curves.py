@@ -26,7 +26,8 @@ sys.path.insert(0, str(ROOT))
 from knee_fmu.equilibrium import EquilibriumError, TibiaLoad, solve  # noqa: E402
 from knee_fmu.model import load_model  # noqa: E402
 
-DEFAULT_MODELS = ("default", "planes", "surface", "meniscus", "meniscus_mobile", "calibrated", "hand_tuned", "seed_planes")
+DEFAULT_MODELS = ("default", "planes", "surface", "surface_rims", "surface_rims_tight", "meniscus", "meniscus_mobile", "calibrated", "hand_tuned",
+                  "seed_planes")
 IR, ANTERIOR = 2, 3          # indices of internal_rotation (rad) and anterior (m) in the coordinates
 
 
