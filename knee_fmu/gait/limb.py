@@ -469,17 +469,22 @@ class LimbEvaluator:
 
         ms = load_muscle_set(muscles.muscle_file)
         self.muscle_set = ms
+        # the points fit the muscle file's limb: scaled to the bones in use (a user trial's cycle is fitted on bones already
+        # at the subject's size, where segments.height / cycle.reference_height is 1)
+        scale = ms.scale_for(self.segments.geometry.knee_in_femur)
+        self.muscle_scale = scale
         pv = self._pv.copy()
         pv[self._kernel_muscles] = 0.0   # the rule muscles off: the kernel gives the load of the motion alone
         thigh = self.segments.thigh
         sp = np.zeros(so.N_SP)
-        sp[0:4] = muscles.vastii_tone, muscles.activation_exponent, muscles.reserve_optimal_moment, thigh.mass
-        sp[4:7] = thigh.com
-        sp[7:10] = np.diag(thigh.inertia)
-        sp[10] = 1.0 if muscles.allocation == "given" else 0.0
-        sp[11] = 1e-3   # N.m, the moment residual the solve stops at
-        sp[12:15] = [j in muscles.balanced_joints for j in ("hip", "knee", "ankle")]
-        sp[15] = 1.0 if muscles.force_length else 0.0
+        sp[so.SP_TONE], sp[so.SP_P], sp[so.SP_RESERVE] = muscles.vastii_tone, muscles.activation_exponent, muscles.reserve_optimal_moment
+        sp[so.SP_THIGH_MASS] = thigh.mass
+        sp[so.SP_THIGH_COM:so.SP_THIGH_COM + 3] = thigh.com
+        sp[so.SP_I_THIGH:so.SP_I_THIGH + 3] = np.diag(thigh.inertia)
+        sp[so.SP_MODE] = so.MODE_GIVEN if muscles.allocation == "given" else so.MODE_OPTIMIZATION
+        sp[so.SP_TOL] = so.MOMENT_TOLERANCE
+        sp[so.SP_BALANCED:so.SP_BALANCED + so.N_JOINTS] = [j in muscles.balanced_joints for j in ("hip", "knee", "ankle")]
+        sp[so.SP_FORCE_LENGTH] = 1.0 if muscles.force_length else 0.0
         n = len(ms.names)
         self.forces = np.zeros(n)          # N, per muscle of muscle_set at the last evaluation
         self.unconverged = 0               # evaluations whose solve stopped at MAX_NEWTON (leftover in the reserves)

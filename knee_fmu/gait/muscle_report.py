@@ -103,23 +103,50 @@ def compare_contact(results_dir, kcf_file, heel_strike: float, body_mass: float)
     out["terminal_swing_model_bw"] = float(tot_m[swing].max() / bw)
     out["terminal_swing_measured_bw"] = float(tot_x[swing].max() / bw)
     out["least_compartment_model_bw"] = float(min(model["medial"].min(), model["lateral"].min()) / bw)
+    out.update(reserve_summary(res))
+    return out
+
+
+#: results.csv columns of the static optimization's reserve moments (N.m), by joint
+RESERVE_COLUMNS = {j: f"Gait.gait.reserve_moment.{j}" for j in ("hip", "knee", "ankle")}
+
+
+def reserve_summary(results: dict) -> dict:
+    """The reserve actuators of a run (results.csv columns, :data:`RESERVE_COLUMNS`): the largest |moment| per joint
+    (N.m) and the samples in which any exceeds muscles.RESERVE_REPORT (frames the muscles could not solve
+    alone); {} for a run without them (the rule-based allocation records zeros: reported as such)."""
+    from .muscles import RESERVE_REPORT
+
+    if not all(c in results for c in RESERVE_COLUMNS.values()):
+        return {}
+    r = np.column_stack([np.abs(np.nan_to_num(results[c])) for c in RESERVE_COLUMNS.values()])
+    out = {f"reserve_{j}_max_Nm": float(r[:, k].max()) for k, j in enumerate(RESERVE_COLUMNS)}
+    out["reserve_samples_over_limit"] = int(np.count_nonzero(r.max(axis=1) > RESERVE_REPORT))
+    out["reserve_limit_Nm"] = RESERVE_REPORT
+    out["samples_total"] = int(r.shape[0])
     return out
 
 
 def comparison_table(rows: dict) -> str:
     """Markdown table of :func:`compare_contact` results per trial name."""
     lines = ["| trial | medial RMS | lateral RMS | medial R² | lateral R² | medial share in stance, model / measured "
-             "| total peaks, model / measured (BW) | terminal swing total, model / measured (BW) | least compartment (BW) |",
-             "|---|---|---|---|---|---|---|---|---|"]
+             "| total peaks, model / measured (BW) | terminal swing total, model / measured (BW) | least compartment (BW) "
+             "| reserves: largest hip / knee / ankle (N.m); samples over the limit |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     for name, m in rows.items():
         if "failed" in m:
-            lines.append(f"| {name} | run failed: {m['failed'][:160]} |" + " |" * 7)
+            lines.append(f"| {name} | run failed: {m['failed'][:160]} |" + " |" * 8)
             continue
+        if "reserve_hip_max_Nm" in m:
+            reserves = (f"{m['reserve_hip_max_Nm']:.2f} / {m['reserve_knee_max_Nm']:.2f} / {m['reserve_ankle_max_Nm']:.2f}; "
+                        f"{m['reserve_samples_over_limit']} of {m['samples_total']} over {m['reserve_limit_Nm']:g}")
+        else:
+            reserves = "not recorded"
         lines.append(f"| {name} | {m['medial_rms_N']:.0f} N | {m['lateral_rms_N']:.0f} N | {m['medial_r2']:.2f} | "
                      f"{m['lateral_r2']:.2f} | {m['medial_share_model']:.2f} / {m['medial_share_measured']:.2f} | "
                      f"{m['peak1_model_bw']:.2f} / {m['peak1_measured_bw']:.2f}, {m['peak2_model_bw']:.2f} / "
                      f"{m['peak2_measured_bw']:.2f} | {m['terminal_swing_model_bw']:.2f} / {m['terminal_swing_measured_bw']:.2f} "
-                     f"| {m['least_compartment_model_bw']:.3f} |")
+                     f"| {m['least_compartment_model_bw']:.3f} | {reserves} |")
     return "\n".join(lines)
 
 

@@ -4,7 +4,8 @@
 :class:`MuscleSet` of flat arrays for the compiled static optimization (:mod:`.static_optimization`). Bodies are
 numbered along the chain, pelvis 0, femur 1, tibia 2, foot 3; joint j (hip 0, knee 1, ankle 2) lies between bodies j
 and j + 1, and a path crosses it on the segment from its last point on a body <= j to the next point. SI units;
-points in m at the reference subject of the gait cycle (scaled with the subject's height by the evaluator).
+points in m in the frames of a limb whose femur (hip to knee centre) is ``femur_length`` long: the evaluator scales
+them by the subject's femur length over it (:meth:`MuscleSet.scale_for`), as its bones are scaled.
 """
 
 from __future__ import annotations
@@ -27,6 +28,13 @@ BODIES = {"pelvis": 0, "femur": 1, "tibia": 2, "calcn": 3, "foot": 3}
 KINDS = {"line": 0, "quadriceps": 1}
 #: groups the gait FMU reports sums of (hamstrings.force, gastrocnemius.force); others are 0
 REPORTED_GROUPS = {"hamstrings": 1, "gastrocnemius": 2}
+#: m, hip to knee centre (femur y) of the normative limb (models/normative_gait.toml), the limb a muscle file's frames
+#: fit unless its frames.femur_length says otherwise
+REFERENCE_FEMUR_LENGTH = 0.37418
+#: N.m: a frame of the static optimization is "unsolved" (reported) when a reserve actuator carries more than this
+RESERVE_REPORT = 1.0
+#: accepted frames.femur_length (m)
+FEMUR_LENGTH_RANGE = (0.25, 0.6)
 
 
 def default_muscle_path(resources: str | None = None) -> Path:
@@ -56,6 +64,12 @@ class MuscleSet:
     source: str = ""
     optimal_fiber_length: np.ndarray | None = None   # (n,) m, in the segment frames' scale (as points)
     tendon_slack_length: np.ndarray | None = None    # (n,) m
+    femur_length: float = REFERENCE_FEMUR_LENGTH     # m, hip to knee centre of the limb the points fit
+
+    def scale_for(self, knee_in_femur) -> float:
+        """Factor of the points (and fibre, tendon lengths) on a limb whose knee centre lies at knee_in_femur (m,
+        femur frame, the subject's bones): its femur length |y| over femur_length."""
+        return abs(float(knee_in_femur[1])) / self.femur_length
 
     def index(self, name: str) -> int:
         """Index of a muscle by its name or an alias; ValueError if unknown."""
@@ -78,6 +92,10 @@ def load_muscle_set(path: str | Path | None = None, resources: str | None = None
     scale = float(frames.get("scale", 1.0))
     if not 0.5 <= scale <= 2.0:
         raise InputError(f"{path}: frames.scale must be in [0.5, 2], got {scale!r}")
+    femur_length = float(frames.get("femur_length", REFERENCE_FEMUR_LENGTH))
+    if not FEMUR_LENGTH_RANGE[0] <= femur_length <= FEMUR_LENGTH_RANGE[1]:
+        raise InputError(f"{path}: frames.femur_length must be in [{FEMUR_LENGTH_RANGE[0]}, {FEMUR_LENGTH_RANGE[1]}] m, "
+                         f"got {frames.get('femur_length')!r}")
     calcn = np.asarray(frames.get("calcn_in_foot", [0.0, 0.0, 0.0]), float)
     if calcn.shape != (3,) or np.abs(calcn).max() > 0.2:
         raise InputError(f"{path}: frames.calcn_in_foot must be 3 coordinates within 0.2 m, got {frames.get('calcn_in_foot')!r}")
@@ -131,7 +149,7 @@ def load_muscle_set(path: str | Path | None = None, resources: str | None = None
         raise InputError(f"{path}: muscle names must be unique")
     return MuscleSet(tuple(names), tuple(groups), np.array(kind, np.int64), np.array(gid, np.int64), np.array(fmax, float),
                      np.array(pts, float).reshape(-1, 3), np.array(body, np.int64), np.array(start, np.int64), aliases,
-                     str(path), np.array(lo, float), np.array(ls, float))
+                     str(path), np.array(lo, float), np.array(ls, float), femur_length)
 
 
 def gait_parameters(allocation: str | None = None, activation_exponent: float | None = None,

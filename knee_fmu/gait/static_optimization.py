@@ -33,21 +33,53 @@ import numpy as np
 from ..constants import GRAVITY
 from ..jit import njit
 from . import kernel
+from .limb import OUTPUT_FIELDS
+from .muscles import KINDS, REPORTED_GROUPS, RESERVE_REPORT
 
 #: layout of the static-optimization constants vector ``sp``
 SP = {name: i for i, name in enumerate((
     "tone", "p", "reserve", "thigh_mass", "thigh_com_x", "thigh_com_y", "thigh_com_z",
     "I_thigh_x", "I_thigh_y", "I_thigh_z", "mode", "tol", "hip", "knee", "ankle", "force_length"))}
+N_SP = len(SP)
+# named entries of sp: vastii tone (N), exponent p, reserve optimal moment R (N.m), thigh mass (kg), COM (m, femur
+# frame, x of 3), principal inertia (kg m^2, x of 3), MODE_*, the moment residual the solve stops at (N.m), 1/0 per joint
+# balanced by the muscles (SP_BALANCED + joint), 1/0 active force-length scaling
+SP_TONE, SP_P, SP_RESERVE, SP_THIGH_MASS, SP_THIGH_COM, SP_I_THIGH = (SP[k] for k in ("tone", "p", "reserve", "thigh_mass",
+                                                                                    "thigh_com_x", "I_thigh_x"))
+SP_MODE, SP_TOL, SP_BALANCED, SP_FORCE_LENGTH = SP["mode"], SP["tol"], SP["hip"], SP["force_length"]
+#: sp[SP_MODE]: solve the allocation, or apply the given forces
+MODE_OPTIMIZATION, MODE_GIVEN = 0.0, 1.0
+#: joints of the balance (rows of A, tau, the reserves), and bodies of the chain (muscles.BODIES)
+HIP, KNEE, ANKLE = 0, 1, 2
+N_JOINTS = 3
+PELVIS, FEMUR, TIBIA, FOOT = 0, 1, 2, 3
+KIND_LINE, KIND_QUADRICEPS = KINDS["line"], KINDS["quadriceps"]
+GROUP_HAMSTRINGS, GROUP_GASTROCNEMIUS = REPORTED_GROUPS["hamstrings"], REPORTED_GROUPS["gastrocnemius"]
+#: columns of the (n, 2) lengths array: optimal fibre length, tendon slack length (m)
+LEN_OPTIMAL, LEN_SLACK = 0, 1
 #: width of the active force-length curve exp(-(l - 1)^2 / FL_WIDTH), l the fibre length over its optimum
 #: (Thelen 2003, J Biomech Eng 125:70: gamma = 0.45)
 FL_WIDTH = 0.45
-N_SP = len(SP)
 #: extra outputs after kernel.N_OUT: reserve moments of the hip, knee and ankle (N.m, positive = the muscles' sign of
 #: the joint's moment: hip flexor, knee extensor, ankle dorsiflexor)
 N_EXTRA = 3
 MAX_NEWTON = 200
-#: a frame is "unsolved" when a reserve carries more than this (N.m)
-RESERVE_REPORT = 1.0
+#: N.m, the moment residual the solve stops at
+MOMENT_TOLERANCE = 1e-3
+# RESERVE_REPORT (N.m, muscles.py): a frame is "unsolved" when a reserve carries more than this
+#: added to so_values' status when the solve stopped at MAX_NEWTON (its leftover moment moved into the reserves)
+STATUS_UNCONVERGED = 2
+# entries of the outputs (limb.OUTPUT_FIELDS) read or written here
+_O = {name: i for i, name in enumerate(OUTPUT_FIELDS)}
+OUT_QUADRICEPS, OUT_FORCE, OUT_MOMENT = _O["quadriceps_force"], _O["tibia_force.x"], _O["tibia_moment.x"]
+OUT_UNBALANCED, OUT_EXTENSOR = _O["unbalanced_flexor_moment"], _O["extensor_moment"]
+OUT_HAMSTRINGS, OUT_GASTROCNEMIUS = _O["hamstrings_force"], _O["gastrocnemius_force"]
+OUT_MEDIAL_SUPPORT, OUT_LATERAL_SUPPORT, OUT_RESERVE = _O["medial_support_force"], _O["lateral_support_force"], _O["reserve_moment.hip"]
+assert OUT_RESERVE == kernel.N_OUT and len(OUTPUT_FIELDS) == kernel.N_OUT + N_EXTRA
+# pv entries of the chain constants (kernel.PV): hip (pelvis frame), ankle (tibia frame), shank COM (tibia frame), foot
+# COM (foot frame), consecutive x, y, z each: the g tuple of kernel._row
+_G0 = kernel.PV_HIP
+assert (kernel.PV_ANKLE, kernel.PV_SHANK_COM, kernel.PV_FOOT_COM) == (_G0 + 3, _G0 + 6, _G0 + 9)
 
 
 @njit
@@ -114,17 +146,17 @@ def _bodies(r, ankle):
     R = np.zeros((4, 3, 3))
     o = np.zeros((4, 3))
     for k in range(9):
-        R[0, k // 3, k % 3] = r[k]
-        R[1, k // 3, k % 3] = r[15 + k]
-        R[2, k // 3, k % 3] = r[27 + k]
+        R[PELVIS, k // 3, k % 3] = r[kernel.ROW_R_PELVIS + k]
+        R[FEMUR, k // 3, k % 3] = r[kernel.ROW_R_FEMUR + k]
+        R[TIBIA, k // 3, k % 3] = r[kernel.ROW_R_TIBIA + k]
     for k in range(3):
-        o[0, k] = r[9 + k]
-        o[1, k] = r[12 + k]
-        o[2, k] = r[24 + k]
-        R[3, k, 0] = r[36 + k]
-        R[3, k, 1] = r[39 + k]
-        R[3, k, 2] = R[2, k, 2]
-    o[3] = o[2] + _mv(R[2], ankle)
+        o[PELVIS, k] = r[kernel.ROW_P_PELVIS + k]
+        o[FEMUR, k] = r[kernel.ROW_P_HIP + k]
+        o[TIBIA, k] = r[kernel.ROW_P_KNEE + k]
+        R[FOOT, k, 0] = r[kernel.ROW_FOOT_X + k]
+        R[FOOT, k, 1] = r[kernel.ROW_FOOT_Y + k]
+        R[FOOT, k, 2] = R[TIBIA, k, 2]
+    o[FOOT] = o[TIBIA] + _mv(R[TIBIA], ankle)
     return R, o
 
 
@@ -277,10 +309,24 @@ def _arm(G, k, c, ax):
 
 
 @njit
+def _chain_constants(pv):
+    """The g tuple of kernel._row from pv: hip, ankle, shank COM, foot COM (m)."""
+    return (pv[_G0], pv[_G0 + 1], pv[_G0 + 2], pv[_G0 + 3], pv[_G0 + 4], pv[_G0 + 5], pv[_G0 + 6], pv[_G0 + 7], pv[_G0 + 8],
+            pv[_G0 + 9], pv[_G0 + 10], pv[_G0 + 11])
+
+
+@njit
+def _vec3(x, k):
+    """x[k:k + 3] as a new (3,) array."""
+    return np.array([x[k], x[k + 1], x[k + 2]])
+
+
+@njit
 def _pose(pv, q, ca, sa, ci, si, ant, sup, lat):
     """kernel._row of the three stencil rows with the knee's secondary coordinates."""
-    g = (pv[9], pv[10], pv[11], pv[12], pv[13], pv[14], pv[15], pv[16], pv[17], pv[18], pv[19], pv[20])
-    kx, ky, kz = pv[6] + ant, pv[7] + sup, pv[8] + lat
+    g = _chain_constants(pv)
+    k = kernel.PV_KNEE
+    kx, ky, kz = pv[k] + ant, pv[k + 1] + sup, pv[k + 2] + lat
     r0 = kernel._row(q, 0, ca, sa, ci, si, kx, ky, kz, g)
     r1 = kernel._row(q, kernel.N_CHANNELS, ca, sa, ci, si, kx, ky, kz, g)
     r2 = kernel._row(q, 2 * kernel.N_CHANNELS, ca, sa, ci, si, kx, ky, kz, g)
@@ -300,11 +346,12 @@ def so_values(t, add, irot, ant, sup, lat, arm, pv, sp, M, S, work, out, pts, bo
     nm = fmax.shape[0]
     nrow = M.shape[0]
     ncol = M.shape[1]
-    ankle = np.array([pv[12], pv[13], pv[14]])
-    h = pv[1]
-    tone = sp[0]
+    ankle = _vec3(pv, kernel.PV_ANKLE)
+    h = pv[kernel.PV_H]
+    tone = sp[SP_TONE]
+    R_opt = sp[SP_RESERVE]
     status = 1
-    if sp[10] == 0.0:
+    if sp[SP_MODE] == MODE_OPTIMIZATION:
         # nominal limb: the moments the motion requires, and the muscles' moment arms
         st = kernel.limb_values(t, 0.0, 0.0, 0.0, 0.0, 0.0, arm, pv, M, S, work, out)
         if st < 0:
@@ -314,58 +361,59 @@ def so_values(t, add, irot, ant, sup, lat, arm, pv, sp, M, S, work, out, pts, bo
         R, o = _bodies(r1, ankle)
         Ra, oa = _bodies(r0, ankle)
         Rb, ob = _bodies(r2, ankle)
-        Rt = R[2]
-        F = _mv(Rt, out[8:11])
-        Mo = _mv(Rt, out[11:14])
-        O = o[2]
-        A = o[3]
+        Rt = R[TIBIA]
+        F = _mv(Rt, _vec3(out, OUT_FORCE))
+        Mo = _mv(Rt, _vec3(out, OUT_MOMENT))
+        O = o[TIBIA]
+        A = o[FOOT]
         # shank about the ankle centre, the foot's share of the shank + foot moment
-        cs = np.array([pv[15], pv[16], pv[17]])
-        fs, ms = _ne(Ra[2], R[2], Rb[2], oa[2] + _mv(Ra[2], cs), O + _mv(Rt, cs), ob[2] + _mv(Rb[2], cs), pv[21],
-                     np.array([pv[23], pv[24], pv[25]]), h)
+        cs = _vec3(pv, kernel.PV_SHANK_COM)
+        fs, ms = _ne(Ra[TIBIA], R[TIBIA], Rb[TIBIA], oa[TIBIA] + _mv(Ra[TIBIA], cs), O + _mv(Rt, cs), ob[TIBIA] + _mv(Rb[TIBIA], cs),
+                     pv[kernel.PV_M_SHANK], _vec3(pv, kernel.PV_I_SHANK), h)
         MA = Mo + _cross(O - A, F) - (_cross(O + _mv(Rt, cs) - A, fs) + ms)
         # thigh about the hip centre, plus the shank + foot load moved there
-        H = o[1]
-        ct = np.array([sp[4], sp[5], sp[6]])
-        ft, mt = _ne(Ra[1], R[1], Rb[1], oa[1] + _mv(Ra[1], ct), H + _mv(R[1], ct), ob[1] + _mv(Rb[1], ct), sp[3],
-                     np.array([sp[7], sp[8], sp[9]]), h)
-        MH = Mo + _cross(O - H, F) + _cross(_mv(R[1], ct), ft) + mt
-        tau = np.empty(3)
-        axes = np.empty((3, 3))
-        axes[0] = R[0][:, 2]
-        axes[1] = R[1][:, 2]
-        axes[2] = Rt[:, 2]
-        centres = np.empty((3, 3))
-        centres[0], centres[1], centres[2] = H, O, A
-        tau[0] = -(MH[0] * axes[0, 0] + MH[1] * axes[0, 1] + MH[2] * axes[0, 2])
-        tau[1] = out[15] - tone * arm
-        tau[2] = -(MA[0] * axes[2, 0] + MA[1] * axes[2, 1] + MA[2] * axes[2, 2])
+        H = o[FEMUR]
+        ct = _vec3(sp, SP_THIGH_COM)
+        Rf = R[FEMUR]
+        ft, mt = _ne(Ra[FEMUR], Rf, Rb[FEMUR], oa[FEMUR] + _mv(Ra[FEMUR], ct), H + _mv(Rf, ct), ob[FEMUR] + _mv(Rb[FEMUR], ct),
+                     sp[SP_THIGH_MASS], _vec3(sp, SP_I_THIGH), h)
+        MH = Mo + _cross(O - H, F) + _cross(_mv(Rf, ct), ft) + mt
+        tau = np.empty(N_JOINTS)
+        axes = np.empty((N_JOINTS, 3))
+        axes[HIP] = R[PELVIS][:, 2]
+        axes[KNEE] = Rf[:, 2]
+        axes[ANKLE] = Rt[:, 2]
+        centres = np.empty((N_JOINTS, 3))
+        centres[HIP], centres[KNEE], centres[ANKLE] = H, O, A
+        tau[HIP] = -(MH[0] * axes[HIP, 0] + MH[1] * axes[HIP, 1] + MH[2] * axes[HIP, 2])
+        tau[KNEE] = out[OUT_EXTENSOR] - tone * arm
+        tau[ANKLE] = -(MA[0] * axes[ANKLE, 0] + MA[1] * axes[ANKLE, 1] + MA[2] * axes[ANKLE, 2])
         G = np.empty((pts.shape[0], 3))
         _to_ground(R, o, pts, body, G)
         for i in range(nm):
             s, e = start[i], start[i + 1]
             fi = fmax[i]
-            if sp[15] != 0.0 and kind[i] == 0:
+            if sp[SP_FORCE_LENGTH] != 0.0 and kind[i] == KIND_LINE:
                 L = 0.0
                 for k in range(s, e - 1):
                     dx, dy, dz = G[k + 1, 0] - G[k, 0], G[k + 1, 1] - G[k, 1], G[k + 1, 2] - G[k, 2]
                     L += sqrt(dx * dx + dy * dy + dz * dz)
-                x = (L - lengths[i, 1]) / lengths[i, 0] - 1.0
+                x = (L - lengths[i, LEN_SLACK]) / lengths[i, LEN_OPTIMAL] - 1.0
                 fi *= np.exp(-x * x / FL_WIDTH)
-            for j in range(3):
+            for j in range(N_JOINTS):
                 Amat[j, i] = 0.0
-                if kind[i] == 1 and j == 1:
-                    Amat[j, i] = fi * arm * sp[13]
+                if kind[i] == KIND_QUADRICEPS and j == KNEE:
+                    Amat[j, i] = fi * arm * sp[SP_BALANCED + KNEE]
                     continue
-                if kind[i] == 1 and j > 0:
+                if kind[i] == KIND_QUADRICEPS and j > KNEE:
                     continue
                 k = _crossing(body, s, e, j)
-                if k >= 0 and sp[12 + j] != 0.0:   # a joint left out: its reserve carries its moment
+                if k >= 0 and sp[SP_BALANCED + j] != 0.0:   # a joint left out: its reserve carries its moment
                     Amat[j, i] = fi * _arm(G, k, centres[j], axes[j])
             forces[i] = fi   # the strength (N) at this length, times the activation below
-        it = solve_activations(Amat, tau, sp[1], sp[2], sp[11], act, rho, lam)
+        it = solve_activations(Amat, tau, sp[SP_P], R_opt, sp[SP_TOL], act, rho, lam)
         if it >= MAX_NEWTON:
-            status = 2   # stopped before the tolerance: its leftover moment is in the reserves (reported)
+            status = STATUS_UNCONVERGED   # stopped before the tolerance: its leftover moment is in the reserves (reported)
         for i in range(nm):
             forces[i] *= act[i]
     # the actual pose: the load without the muscles, plus their lines
@@ -373,11 +421,12 @@ def so_values(t, add, irot, ant, sup, lat, arm, pv, sp, M, S, work, out, pts, bo
     if st < 0:
         return st
     q = work[nrow:nrow + ncol].copy()
-    g = (pv[9], pv[10], pv[11], pv[12], pv[13], pv[14], pv[15], pv[16], pv[17], pv[18], pv[19], pv[20])
-    r1 = kernel._row(q, kernel.N_CHANNELS, cos(add), sin(add), cos(irot), sin(irot), pv[6] + ant, pv[7] + sup, pv[8] + lat, g)
+    g = _chain_constants(pv)
+    k = kernel.PV_KNEE
+    r1 = kernel._row(q, kernel.N_CHANNELS, cos(add), sin(add), cos(irot), sin(irot), pv[k] + ant, pv[k + 1] + sup, pv[k + 2] + lat, g)
     R, o = _bodies(r1, ankle)
-    Rt = R[2]
-    O = o[2]
+    Rt = R[TIBIA]
+    O = o[TIBIA]
     Fm = np.zeros(3)
     Mm = np.zeros(3)
     Q = tone
@@ -387,14 +436,14 @@ def so_values(t, add, irot, ant, sup, lat, arm, pv, sp, M, S, work, out, pts, bo
         f = forces[i]
         if f == 0.0:
             continue
-        if kind[i] == 1:
+        if kind[i] == KIND_QUADRICEPS:
             Q += f
             continue
-        if gid[i] == 1:
+        if gid[i] == GROUP_HAMSTRINGS:
             ham += f
-        elif gid[i] == 2:
+        elif gid[i] == GROUP_GASTROCNEMIUS:
             gas += f
-        k = _crossing(body, start[i], start[i + 1], 1)
+        k = _crossing(body, start[i], start[i + 1], KNEE)
         if k < 0:
             continue
         ux, uy, uz = _point(R, o, pts, body, k)
@@ -412,15 +461,14 @@ def so_values(t, add, irot, ant, sup, lat, arm, pv, sp, M, S, work, out, pts, bo
     FT = _mtv(Rt, Fm)
     MT = _mtv(Rt, Mm)
     for k in range(3):
-        out[8 + k] += FT[k]
-        out[11 + k] += MT[k]
-    out[7] = Q
-    out[14] = max(-sp[2] * rho[1], 0.0)
-    out[20] = ham
-    out[21] = gas
-    out[22] = 0.0
-    out[23] = 0.0
-    n0 = kernel.N_OUT
-    for j in range(3):
-        out[n0 + j] = sp[2] * rho[j]
-    return st + 2 if status == 2 else st
+        out[OUT_FORCE + k] += FT[k]
+        out[OUT_MOMENT + k] += MT[k]
+    out[OUT_QUADRICEPS] = Q
+    out[OUT_UNBALANCED] = max(-R_opt * rho[KNEE], 0.0)
+    out[OUT_HAMSTRINGS] = ham
+    out[OUT_GASTROCNEMIUS] = gas
+    out[OUT_MEDIAL_SUPPORT] = 0.0
+    out[OUT_LATERAL_SUPPORT] = 0.0
+    for j in range(N_JOINTS):
+        out[OUT_RESERVE + j] = R_opt * rho[j]
+    return st + STATUS_UNCONVERGED if status == STATUS_UNCONVERGED else st

@@ -44,3 +44,19 @@ def test_comparison_figures(tmp_path):
     assert "| run |" not in comparison_table({"trial": m}) and "50 N" in comparison_table({"trial": m})
     failed = _run(tmp_path, meas_m, meas_l, t, completed=False)
     assert "failed" in compare_contact(failed, kcf, 2.0, 70.0)
+
+
+def test_reserves_are_reported(tmp_path):
+    """Frames the muscles cannot solve alone (a reserve over muscles.RESERVE_REPORT) are counted in the comparison."""
+    from knee_fmu.gait.muscle_report import reserve_summary
+    from knee_fmu.gait.muscles import RESERVE_REPORT
+
+    t = np.linspace(0.0, 1.0, 11)
+    knee = np.zeros_like(t)
+    knee[3] = -2.5 * RESERVE_REPORT
+    res = {"time": t, "Gait.gait.reserve_moment.hip": 0.1 * np.ones_like(t), "Gait.gait.reserve_moment.knee": knee,
+           "Gait.gait.reserve_moment.ankle": np.zeros_like(t)}
+    r = reserve_summary(res)
+    assert r["reserve_knee_max_Nm"] == pytest.approx(2.5 * RESERVE_REPORT) and r["reserve_hip_max_Nm"] == pytest.approx(0.1)
+    assert r["reserve_samples_over_limit"] == 1 and r["samples_total"] == 11
+    assert reserve_summary({"time": t}) == {}

@@ -191,3 +191,34 @@ def test_force_length_scales_the_strengths_only(cycle, segments, optimized):
         assert max(abs(x) for x in v1[24:27]) < so.RESERVE_REPORT
         assert not np.allclose(optimized.forces, fl.forces)       # another sharing,
         assert v1[15] == v0[15]                                   # the same motion
+
+
+def test_muscle_paths_follow_the_bones_of_a_user_trial(cycle):
+    """A user trial's cycle is fitted on bones already at the subject's size (reference_height = the subject's height):
+    the muscle points scale with those bones as they do on the normative cycle scaled to the same subject, so the
+    moment arms and force-length strengths (they depend on the angles and the bones only) agree."""
+    import dataclasses
+
+    height = 1.60
+    scaled = anthropometry.leg_segments(60.0, height, cycle.geometry, cycle.reference_height)
+    user = dataclasses.replace(cycle, reference_height=height, geometry=cycle.geometry.scaled(height / cycle.reference_height))
+    user_segments = anthropometry.leg_segments(60.0, height, user.geometry, user.reference_height)
+    a = limb.LimbEvaluator(cycle, scaled, muscles=limb.Muscles(allocation="optimization"))
+    b = limb.LimbEvaluator(user, user_segments, muscles=limb.Muscles(allocation="optimization"))
+    assert a.muscle_scale == pytest.approx(height / cycle.reference_height, rel=1e-9)
+    assert b.muscle_scale == pytest.approx(a.muscle_scale, rel=1e-9)
+    for p in (0.05, 0.45, 0.95):
+        a.values(p * a.T, None, 0.045)
+        b.values(p * b.T, None, 0.045)
+        A_a, A_b = a._so_args[14], b._so_args[14]      # N.m per unit activation: strength x moment arm
+        np.testing.assert_allclose(A_b, A_a, rtol=1e-9, atol=1e-9)
+
+
+def test_muscle_file_femur_length_is_checked(tmp_path):
+    bad = tmp_path / "m.toml"
+    bad.write_text('[frames]\nfemur_length = 0.1\n[[muscle]]\nname = "x_r"\nmax_isometric_force = 30.0\n'
+                   'points = [["pelvis", 0, 0, 0], ["tibia", 0, -0.1, 0]]\n')
+    with pytest.raises(InputError, match="frames.femur_length must be in"):
+        load_muscle_set(bad)
+    ms = load_muscle_set()
+    assert ms.scale_for((0.0, -0.5 * ms.femur_length, 0.0)) == pytest.approx(0.5)
