@@ -82,69 +82,81 @@ _G0 = kernel.PV_HIP
 assert (kernel.PV_ANKLE, kernel.PV_SHANK_COM, kernel.PV_FOOT_COM) == (_G0 + 3, _G0 + 6, _G0 + 9)
 
 
-@njit
-def _mv(R, v):
-    """R v for a 3 x 3 R (no BLAS call: these are small)."""
-    out = np.empty(3)
-    for i in range(3):
-        out[i] = R[i, 0] * v[0] + R[i, 1] * v[1] + R[i, 2] * v[2]
-    return out
+# the small vector algebra of the per-step balance on tuples (no array allocation per step)
+@njit(inline="always")
+def _add3(a, b):
+    return (a[0] + b[0], a[1] + b[1], a[2] + b[2])
 
 
-@njit
-def _mtv(R, v):
-    """R^T v for a 3 x 3 R."""
-    out = np.empty(3)
-    for i in range(3):
-        out[i] = R[0, i] * v[0] + R[1, i] * v[1] + R[2, i] * v[2]
-    return out
+@njit(inline="always")
+def _sub3(a, b):
+    return (a[0] - b[0], a[1] - b[1], a[2] - b[2])
 
 
-@njit
-def _vee_mmt(A, B):
-    """vee of the skew part of A B^T: 0.5 (W[2, 1] - W[1, 2], W[0, 2] - W[2, 0], W[1, 0] - W[0, 1]), W = A B^T."""
-    def w(i, j):
-        return A[i, 0] * B[j, 0] + A[i, 1] * B[j, 1] + A[i, 2] * B[j, 2]
-    out = np.empty(3)
-    out[0] = 0.5 * (w(2, 1) - w(1, 2))
-    out[1] = 0.5 * (w(0, 2) - w(2, 0))
-    out[2] = 0.5 * (w(1, 0) - w(0, 1))
-    return out
+@njit(inline="always")
+def _row3(x, k):
+    """x[k], x[k + 1], x[k + 2] of a 1-d array, or the row k of a 2-d one, as a tuple."""
+    return (x[k], x[k + 1], x[k + 2])
 
 
-@njit
-def _cross(a, b):
-    out = np.empty(3)
-    out[0] = a[1] * b[2] - a[2] * b[1]
-    out[1] = a[2] * b[0] - a[0] * b[2]
-    out[2] = a[0] * b[1] - a[1] * b[0]
-    return out
+@njit(inline="always")
+def _mv3(R, v):
+    """R v (tuple) for a 3 x 3 array R."""
+    return (R[0, 0] * v[0] + R[0, 1] * v[1] + R[0, 2] * v[2], R[1, 0] * v[0] + R[1, 1] * v[1] + R[1, 2] * v[2],
+            R[2, 0] * v[0] + R[2, 1] * v[1] + R[2, 2] * v[2])
 
 
-@njit
-def _ne(R0, R1, R2, c0, c1, c2, m, I, h):
-    """Newton-Euler of one segment: (force m (g - a), moment -(I alpha + w x I w) in ground) from its rotations (3x3,
-    ground) and COM positions (ground) at t - h, t, t + h; I: principal inertia (3,) in the segment frame."""
+@njit(inline="always")
+def _mtv3(R, v):
+    """R^T v (tuple) for a 3 x 3 array R."""
+    return (R[0, 0] * v[0] + R[1, 0] * v[1] + R[2, 0] * v[2], R[0, 1] * v[0] + R[1, 1] * v[1] + R[2, 1] * v[2],
+            R[0, 2] * v[0] + R[1, 2] * v[1] + R[2, 2] * v[2])
+
+
+@njit(inline="always")
+def _cross3(a, b):
+    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+
+
+@njit(inline="always")
+def _vee3(A, B):
+    """vee of the skew part of A B^T: 0.5 (W[2, 1] - W[1, 2], W[0, 2] - W[2, 0], W[1, 0] - W[0, 1]), W = A B^T (3 x 3 arrays)."""
+    w21 = A[2, 0] * B[1, 0] + A[2, 1] * B[1, 1] + A[2, 2] * B[1, 2]
+    w12 = A[1, 0] * B[2, 0] + A[1, 1] * B[2, 1] + A[1, 2] * B[2, 2]
+    w02 = A[0, 0] * B[2, 0] + A[0, 1] * B[2, 1] + A[0, 2] * B[2, 2]
+    w20 = A[2, 0] * B[0, 0] + A[2, 1] * B[0, 1] + A[2, 2] * B[0, 2]
+    w10 = A[1, 0] * B[0, 0] + A[1, 1] * B[0, 1] + A[1, 2] * B[0, 2]
+    w01 = A[0, 0] * B[1, 0] + A[0, 1] * B[1, 1] + A[0, 2] * B[1, 2]
+    return (0.5 * (w21 - w12), 0.5 * (w02 - w20), 0.5 * (w10 - w01))
+
+
+@njit(inline="always")
+def _ne3(R0, R1, R2, c0, c1, c2, m, I, h):
+    """Newton-Euler of one segment: (force m (g - a), moment -(I alpha + w x I w) in ground, tuples) from its rotations
+    (3 x 3, ground) and COM positions (ground, tuples) at t - h, t, t + h; I: principal inertia (tuple) in the segment
+    frame."""
     ih = 1.0 / h
-    wm = _vee_mmt(R1, R0) * ih
-    wp = _vee_mmt(R2, R1) * ih
-    w = 0.5 * (wm + wp)
-    al = (wp - wm) * ih
-    b = _mtv(R1, w)
-    c = _mtv(R1, al)
-    Ib = I * b
-    q = I * c + _cross(b, Ib)
-    acc = (c2 - 2.0 * c1 + c0) * ih * ih
-    f = np.empty(3)
-    f[0], f[1], f[2] = -m * acc[0], m * (-GRAVITY - acc[1]), -m * acc[2]
-    return f, -_mv(R1, q)
+    a = _vee3(R1, R0)
+    wm = (a[0] * ih, a[1] * ih, a[2] * ih)
+    a = _vee3(R2, R1)
+    wp = (a[0] * ih, a[1] * ih, a[2] * ih)
+    w = (0.5 * (wm[0] + wp[0]), 0.5 * (wm[1] + wp[1]), 0.5 * (wm[2] + wp[2]))
+    al = ((wp[0] - wm[0]) * ih, (wp[1] - wm[1]) * ih, (wp[2] - wm[2]) * ih)
+    b = _mtv3(R1, w)
+    c = _mtv3(R1, al)
+    Ib = (I[0] * b[0], I[1] * b[1], I[2] * b[2])
+    x = _cross3(b, Ib)
+    q = (I[0] * c[0] + x[0], I[1] * c[1] + x[1], I[2] * c[2] + x[2])
+    acc = ((c2[0] - 2.0 * c1[0] + c0[0]) * ih * ih, (c2[1] - 2.0 * c1[1] + c0[1]) * ih * ih, (c2[2] - 2.0 * c1[2] + c0[2]) * ih * ih)
+    f = (-m * acc[0], m * (-GRAVITY - acc[1]), -m * acc[2])
+    mo = _mv3(R1, q)
+    return f, (-mo[0], -mo[1], -mo[2])
 
 
 @njit
-def _bodies(r, ankle):
-    """Body rotations (4, 3, 3) and origins (4, 3), ground, of pelvis, femur, tibia, foot from a kernel._row tuple."""
-    R = np.zeros((4, 3, 3))
-    o = np.zeros((4, 3))
+def _bodies_into(r, ankle, R, o):
+    """Body rotations R (4, 3, 3) and origins o (4, 3), ground, of pelvis, femur, tibia, foot from a kernel._row tuple
+    (ankle: (3,) m, tibia frame), written into R and o."""
     for k in range(9):
         R[PELVIS, k // 3, k % 3] = r[kernel.ROW_R_PELVIS + k]
         R[FEMUR, k // 3, k % 3] = r[kernel.ROW_R_FEMUR + k]
@@ -156,7 +168,17 @@ def _bodies(r, ankle):
         R[FOOT, k, 0] = r[kernel.ROW_FOOT_X + k]
         R[FOOT, k, 1] = r[kernel.ROW_FOOT_Y + k]
         R[FOOT, k, 2] = R[TIBIA, k, 2]
-    o[FOOT] = o[TIBIA] + _mv(R[TIBIA], ankle)
+    a = _mv3(R[TIBIA], ankle)
+    for k in range(3):
+        o[FOOT, k] = o[TIBIA, k] + a[k]
+
+
+@njit
+def _bodies(r, ankle):
+    """Body rotations (4, 3, 3) and origins (4, 3), ground, of pelvis, femur, tibia, foot from a kernel._row tuple."""
+    R = np.zeros((4, 3, 3))
+    o = np.zeros((4, 3))
+    _bodies_into(r, ankle, R, o)
     return R, o
 
 
@@ -356,35 +378,45 @@ def so_values(t, add, irot, ant, sup, lat, arm, pv, sp, M, S, work, out, pts, bo
         st = kernel.limb_values(t, 0.0, 0.0, 0.0, 0.0, 0.0, arm, pv, M, S, work, out)
         if st < 0:
             return st
-        q = work[nrow:nrow + ncol].copy()
-        r0, r1, r2 = _pose(pv, q, 1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0)
-        R, o = _bodies(r1, ankle)
-        Ra, oa = _bodies(r0, ankle)
-        Rb, ob = _bodies(r2, ankle)
+        r0, r1, r2 = _pose(pv, work[nrow:nrow + ncol], 1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0)
+        Rs = np.empty((3, 4, 3, 3))   # the bodies at t - h, t, t + h
+        os_ = np.empty((3, 4, 3))
+        _bodies_into(r0, ankle, Rs[0], os_[0])
+        _bodies_into(r1, ankle, Rs[1], os_[1])
+        _bodies_into(r2, ankle, Rs[2], os_[2])
+        Ra, R, Rb = Rs[0], Rs[1], Rs[2]
+        oa, o, ob = os_[0], os_[1], os_[2]
         Rt = R[TIBIA]
-        F = _mv(Rt, _vec3(out, OUT_FORCE))
-        Mo = _mv(Rt, _vec3(out, OUT_MOMENT))
-        O = o[TIBIA]
-        A = o[FOOT]
+        F = _mv3(Rt, _row3(out, OUT_FORCE))
+        Mo = _mv3(Rt, _row3(out, OUT_MOMENT))
+        O = _row3(o[TIBIA], 0)
+        A = _row3(o[FOOT], 0)
         # shank about the ankle centre, the foot's share of the shank + foot moment
-        cs = _vec3(pv, kernel.PV_SHANK_COM)
-        fs, ms = _ne(Ra[TIBIA], R[TIBIA], Rb[TIBIA], oa[TIBIA] + _mv(Ra[TIBIA], cs), O + _mv(Rt, cs), ob[TIBIA] + _mv(Rb[TIBIA], cs),
-                     pv[kernel.PV_M_SHANK], _vec3(pv, kernel.PV_I_SHANK), h)
-        MA = Mo + _cross(O - A, F) - (_cross(O + _mv(Rt, cs) - A, fs) + ms)
+        cs = _row3(pv, kernel.PV_SHANK_COM)
+        Rcs = _mv3(Rt, cs)
+        fs, ms = _ne3(Ra[TIBIA], Rt, Rb[TIBIA], _add3(_row3(oa[TIBIA], 0), _mv3(Ra[TIBIA], cs)), _add3(O, Rcs),
+                      _add3(_row3(ob[TIBIA], 0), _mv3(Rb[TIBIA], cs)), pv[kernel.PV_M_SHANK], _row3(pv, kernel.PV_I_SHANK), h)
+        x1 = _cross3(_sub3(O, A), F)
+        x2 = _cross3(_sub3(_add3(O, Rcs), A), fs)
+        MA = (Mo[0] + x1[0] - (x2[0] + ms[0]), Mo[1] + x1[1] - (x2[1] + ms[1]), Mo[2] + x1[2] - (x2[2] + ms[2]))
         # thigh about the hip centre, plus the shank + foot load moved there
-        H = o[FEMUR]
-        ct = _vec3(sp, SP_THIGH_COM)
+        H = _row3(o[FEMUR], 0)
+        ct = _row3(sp, SP_THIGH_COM)
         Rf = R[FEMUR]
-        ft, mt = _ne(Ra[FEMUR], Rf, Rb[FEMUR], oa[FEMUR] + _mv(Ra[FEMUR], ct), H + _mv(Rf, ct), ob[FEMUR] + _mv(Rb[FEMUR], ct),
-                     sp[SP_THIGH_MASS], _vec3(sp, SP_I_THIGH), h)
-        MH = Mo + _cross(O - H, F) + _cross(_mv(Rf, ct), ft) + mt
+        Rct = _mv3(Rf, ct)
+        ft, mt = _ne3(Ra[FEMUR], Rf, Rb[FEMUR], _add3(_row3(oa[FEMUR], 0), _mv3(Ra[FEMUR], ct)), _add3(H, Rct),
+                      _add3(_row3(ob[FEMUR], 0), _mv3(Rb[FEMUR], ct)), sp[SP_THIGH_MASS], _row3(sp, SP_I_THIGH), h)
+        x1 = _cross3(_sub3(O, H), F)
+        x2 = _cross3(Rct, ft)
+        MH = (Mo[0] + x1[0] + x2[0] + mt[0], Mo[1] + x1[1] + x2[1] + mt[1], Mo[2] + x1[2] + x2[2] + mt[2])
         tau = np.empty(N_JOINTS)
         axes = np.empty((N_JOINTS, 3))
         axes[HIP] = R[PELVIS][:, 2]
         axes[KNEE] = Rf[:, 2]
         axes[ANKLE] = Rt[:, 2]
         centres = np.empty((N_JOINTS, 3))
-        centres[HIP], centres[KNEE], centres[ANKLE] = H, O, A
+        for u in range(3):
+            centres[HIP, u], centres[KNEE, u], centres[ANKLE, u] = H[u], O[u], A[u]
         tau[HIP] = -(MH[0] * axes[HIP, 0] + MH[1] * axes[HIP, 1] + MH[2] * axes[HIP, 2])
         tau[KNEE] = out[OUT_EXTENSOR] - tone * arm
         tau[ANKLE] = -(MA[0] * axes[ANKLE, 0] + MA[1] * axes[ANKLE, 1] + MA[2] * axes[ANKLE, 2])
@@ -420,15 +452,14 @@ def so_values(t, add, irot, ant, sup, lat, arm, pv, sp, M, S, work, out, pts, bo
     st = kernel.limb_values(t, add, irot, ant, sup, lat, arm, pv, M, S, work, out)
     if st < 0:
         return st
-    q = work[nrow:nrow + ncol].copy()
+    q = work[nrow:nrow + ncol]
     g = _chain_constants(pv)
     k = kernel.PV_KNEE
     r1 = kernel._row(q, kernel.N_CHANNELS, cos(add), sin(add), cos(irot), sin(irot), pv[k] + ant, pv[k + 1] + sup, pv[k + 2] + lat, g)
     R, o = _bodies(r1, ankle)
     Rt = R[TIBIA]
     O = o[TIBIA]
-    Fm = np.zeros(3)
-    Mm = np.zeros(3)
+    fx = fy = fz = mx = my = mz = 0.0   # the lines' force and moment at the tibia origin, ground
     Q = tone
     ham = 0.0
     gas = 0.0
@@ -452,14 +483,14 @@ def so_values(t, add, irot, ant, sup, lat, arm, pv, sp, M, S, work, out, pts, bo
         c = f / sqrt(ux * ux + uy * uy + uz * uz)
         ux, uy, uz = c * ux, c * uy, c * uz
         dx, dy, dz = dx - O[0], dy - O[1], dz - O[2]
-        Fm[0] += ux
-        Fm[1] += uy
-        Fm[2] += uz
-        Mm[0] += dy * uz - dz * uy
-        Mm[1] += dz * ux - dx * uz
-        Mm[2] += dx * uy - dy * ux
-    FT = _mtv(Rt, Fm)
-    MT = _mtv(Rt, Mm)
+        fx += ux
+        fy += uy
+        fz += uz
+        mx += dy * uz - dz * uy
+        my += dz * ux - dx * uz
+        mz += dx * uy - dy * ux
+    FT = _mtv3(Rt, (fx, fy, fz))
+    MT = _mtv3(Rt, (mx, my, mz))
     for k in range(3):
         out[OUT_FORCE + k] += FT[k]
         out[OUT_MOMENT + k] += MT[k]
