@@ -486,14 +486,22 @@ class LimbEvaluator:
         sp[so.SP_BALANCED:so.SP_BALANCED + so.N_JOINTS] = [j in muscles.balanced_joints for j in ("hip", "knee", "ankle")]
         sp[so.SP_FORCE_LENGTH] = 1.0 if muscles.force_length else 0.0
         n = len(ms.names)
-        self.forces = np.zeros(n)          # N, per muscle of muscle_set at the last evaluation
         self.unconverged = 0               # evaluations whose solve stopped at MAX_NEWTON (leftover in the reserves)
-        self.activations = np.zeros(n)
-        self._so_args = (pv, sp, self._M, self._S, self._work, self._out, np.ascontiguousarray(scale * ms.points),
-                         ms.body, ms.start, ms.kind, ms.group_id, ms.max_isometric_force, self.forces, self.activations,
-                         np.zeros((3, n)), np.zeros(3), np.zeros(3),
-                         np.ascontiguousarray(scale * np.c_[ms.optimal_fiber_length, ms.tendon_slack_length]))
-        self._so = so.so_values
+        # so_values' arrays in two buffers (one compiled call unboxes 2 arrays, not 18); the evaluator's outputs, forces
+        # and activations are views into them
+        fb, ib, view = so.pack(pv=pv, sp=sp, M=self._M, S=self._S, work=self._work, out=self._out, pts=scale * ms.points,
+                               fmax=ms.max_isometric_force, forces=np.zeros(n), act=np.zeros(n), Amat=np.zeros((3, n)),
+                               lam=np.zeros(3), rho=np.zeros(3),
+                               lengths=scale * np.c_[ms.optimal_fiber_length, ms.tendon_slack_length],
+                               body=ms.body, start=ms.start, kind=ms.kind, gid=ms.group_id)
+        self._out = view["out"]
+        self.forces = view["forces"]       # N, per muscle of muscle_set at the last evaluation (given: set before the call)
+        self.activations = view["act"]
+        self.moment_per_activation = view["Amat"]   # (3, n) N.m: strength x moment arm about the hip, knee, ankle
+        self._so_buffers = (fb, ib)
+        self._so_args = tuple(view[k] for k in ("pv", "sp", "M", "S", "work", "out", "pts", "body", "start", "kind", "gid",
+                                                "fmax", "forces", "act", "Amat", "lam", "rho", "lengths"))
+        self._so = so.so_step
         self._given_forces = muscles.muscle_forces if muscles.allocation == "given" else None
 
     def values(self, t: float, secondary=None, moment_arm: float = 0.045):
@@ -509,7 +517,7 @@ class LimbEvaluator:
         if self._so is not None:
             if self._given_forces is not None:
                 self.forces[:] = self._given_forces.at(float(t) / self.T)
-            status = self._so(float(t), float(add), float(irot), float(ant), float(sup), float(lat), r, *self._so_args)
+            status = self._so(float(t), float(add), float(irot), float(ant), float(sup), float(lat), r, *self._so_buffers)
             if status < 0:
                 raise ValueError(f"non-finite gait output at t = {t:.6f} s")
             if status >= 2:   # the solve stopped early: its leftover is in the reserve outputs

@@ -503,3 +503,73 @@ def so_values(t, add, irot, ant, sup, lat, arm, pv, sp, M, S, work, out, pts, bo
     for j in range(N_JOINTS):
         out[OUT_RESERVE + j] = R_opt * rho[j]
     return st + STATUS_UNCONVERGED if status == STATUS_UNCONVERGED else st
+
+
+# ---------------------------------------------------------------- one call with two arguments
+#: header of the int buffer of :func:`pack` / :func:`so_step`: sizes, then the offsets of so_values' float arrays in the
+#: float buffer and of its int arrays in the int buffer (a compiled call unboxes each array argument: two instead of
+#: eighteen keep the per-step call cheap)
+IB = {name: i for i, name in enumerate((
+    "n", "m", "M_rows", "M_cols", "S_rows", "S_cols", "work_len",
+    "pv", "sp", "M", "S", "work", "out", "pts", "fmax", "forces", "act", "Amat", "lam", "rho", "lengths",
+    "body", "start", "kind", "gid"))}
+N_IB = len(IB)
+_FLOAT_ARRAYS = ("pv", "sp", "M", "S", "work", "out", "pts", "fmax", "forces", "act", "Amat", "lam", "rho", "lengths")
+_INT_ARRAYS = ("body", "start", "kind", "gid")
+(IB_N, IB_M, IB_M_ROWS, IB_M_COLS, IB_S_ROWS, IB_S_COLS, IB_WORK_LEN, IB_PV, IB_SP, IB_MM, IB_SS, IB_WORK, IB_OUT, IB_PTS,
+ IB_FMAX, IB_FORCES, IB_ACT, IB_AMAT, IB_LAM, IB_RHO, IB_LENGTHS, IB_BODY, IB_START, IB_KIND, IB_GID) = range(N_IB)
+
+
+def pack(**arrays):
+    """(fb, ib, views): so_values' arrays (keyword names as its parameters) copied into one float64 buffer fb and one
+    int64 buffer ib (header IB), and views of each into them (name -> array sharing fb's or ib's memory: the outputs
+    out, forces, act, Amat, lam, rho are read there after :func:`so_step`)."""
+    fl = {k: np.ascontiguousarray(arrays[k], float) for k in _FLOAT_ARRAYS}
+    it = {k: np.ascontiguousarray(arrays[k], np.int64) for k in _INT_ARRAYS}
+    fb = np.zeros(sum(a.size for a in fl.values()))
+    ib = np.zeros(N_IB + sum(a.size for a in it.values()), np.int64)
+    ib[IB["n"]], ib[IB["m"]] = fl["fmax"].size, fl["pts"].shape[0]
+    ib[IB["M_rows"]], ib[IB["M_cols"]] = fl["M"].shape
+    ib[IB["S_rows"]], ib[IB["S_cols"]] = fl["S"].shape
+    ib[IB["work_len"]] = fl["work"].size
+    views, k = {}, 0
+    for name, a in fl.items():
+        fb[k:k + a.size] = a.ravel()
+        ib[IB[name]] = k
+        views[name] = fb[k:k + a.size].reshape(a.shape)
+        k += a.size
+    k = N_IB
+    for name, a in it.items():
+        ib[k:k + a.size] = a
+        ib[IB[name]] = k
+        views[name] = ib[k:k + a.size]
+        k += a.size
+    return fb, ib, views
+
+
+@njit
+def so_step(t, add, irot, ant, sup, lat, arm, fb, ib):
+    """:func:`so_values` on the buffers of :func:`pack` (same return value; outputs in fb's out, forces, act, ... views)."""
+    n, m = ib[IB_N], ib[IB_M]
+    o = ib[IB_MM]
+    M = fb[o:o + ib[IB_M_ROWS] * ib[IB_M_COLS]].reshape((ib[IB_M_ROWS], ib[IB_M_COLS]))
+    o = ib[IB_SS]
+    S = fb[o:o + ib[IB_S_ROWS] * ib[IB_S_COLS]].reshape((ib[IB_S_ROWS], ib[IB_S_COLS]))
+    pv = fb[ib[IB_PV]:ib[IB_PV] + kernel.N_PV]
+    sp = fb[ib[IB_SP]:ib[IB_SP] + N_SP]
+    work = fb[ib[IB_WORK]:ib[IB_WORK] + ib[IB_WORK_LEN]]
+    out = fb[ib[IB_OUT]:ib[IB_OUT] + kernel.N_OUT + N_EXTRA]
+    pts = fb[ib[IB_PTS]:ib[IB_PTS] + 3 * m].reshape((m, 3))
+    fmax = fb[ib[IB_FMAX]:ib[IB_FMAX] + n]
+    forces = fb[ib[IB_FORCES]:ib[IB_FORCES] + n]
+    act = fb[ib[IB_ACT]:ib[IB_ACT] + n]
+    Amat = fb[ib[IB_AMAT]:ib[IB_AMAT] + N_JOINTS * n].reshape((N_JOINTS, n))
+    lam = fb[ib[IB_LAM]:ib[IB_LAM] + N_JOINTS]
+    rho = fb[ib[IB_RHO]:ib[IB_RHO] + N_JOINTS]
+    lengths = fb[ib[IB_LENGTHS]:ib[IB_LENGTHS] + 2 * n].reshape((n, 2))
+    body = ib[ib[IB_BODY]:ib[IB_BODY] + m]
+    start = ib[ib[IB_START]:ib[IB_START] + n + 1]
+    kind = ib[ib[IB_KIND]:ib[IB_KIND] + n]
+    gid = ib[ib[IB_GID]:ib[IB_GID] + n]
+    return so_values(t, add, irot, ant, sup, lat, arm, pv, sp, M, S, work, out, pts, body, start, kind, gid, fmax,
+                     forces, act, Amat, lam, rho, lengths)

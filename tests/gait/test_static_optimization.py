@@ -210,7 +210,7 @@ def test_muscle_paths_follow_the_bones_of_a_user_trial(cycle):
     for p in (0.05, 0.45, 0.95):
         a.values(p * a.T, None, 0.045)
         b.values(p * b.T, None, 0.045)
-        A_a, A_b = a._so_args[14], b._so_args[14]      # N.m per unit activation: strength x moment arm
+        A_a, A_b = a.moment_per_activation, b.moment_per_activation   # N.m per unit activation: strength x moment arm
         np.testing.assert_allclose(A_b, A_a, rtol=1e-9, atol=1e-9)
 
 
