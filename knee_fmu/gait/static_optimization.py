@@ -20,6 +20,7 @@ backtracking on the dual function (concave), started from the unbounded p = 2 so
 The forces then pull along the lines of the actual pose: each muscle that crosses the knee (not through the patellar
 tendon) adds its pull on the shank + foot (at the distal point of its knee-crossing segment) to the tibia load; the
 quadriceps' sum is quadriceps.force. Mode 1 applies given forces (an OpenSim force file) the same way, no solve.
+The evaluator calls :func:`so_step`: :func:`so_values` on its arrays packed into two buffers (:func:`pack`).
 
 SI units, radians; frames as :mod:`.limb`.
 """
