@@ -222,3 +222,9 @@ def test_muscle_file_femur_length_is_checked(tmp_path):
         load_muscle_set(bad)
     ms = load_muscle_set()
     assert ms.scale_for((0.0, -0.5 * ms.femur_length, 0.0)) == pytest.approx(0.5)
+
+
+def test_output_entries_are_those_of_the_limb():
+    """static_optimization names the outputs it writes by index (limb imports it): each is limb.OUTPUT_FIELDS'."""
+    assert all(limb.OUTPUT_FIELDS[i] == name for i, name in so.OUT_FIELDS.items())
+    assert len(limb.OUTPUT_FIELDS) == so.OUT_RESERVE + so.N_EXTRA
