@@ -462,9 +462,9 @@ class LimbEvaluator:
         self._so = None
         self.muscle_set = None
         if muscles is not None and muscles.allocation != "rules":
-            self._setup_optimization(muscles, scale, so)
+            self._setup_optimization(muscles, so)
 
-    def _setup_optimization(self, muscles: Muscles, scale: float, so):
+    def _setup_optimization(self, muscles: Muscles, so):
         """Arrays of the static optimization (or the given forces) of muscles' muscle set (see static_optimization)."""
         from .muscles import load_muscle_set
 
