@@ -450,6 +450,7 @@ class LimbEvaluator:
         from . import static_optimization as so
 
         assert M.shape[1] == 3 * kernel.N_CHANNELS and len(OUTPUT_FIELDS) == kernel.N_OUT + so.N_EXTRA and S.shape[0] == 7
+        assert all(OUTPUT_FIELDS[i] == name for i, name in so.OUT_FIELDS.items())
         self._pv = pv
         self._support = muscles is not None and muscles.frontal_support
         self._given = kernel.PV_SUPPORT_GIVEN
@@ -461,34 +462,47 @@ class LimbEvaluator:
         self._so = None
         self.muscle_set = None
         if muscles is not None and muscles.allocation != "rules":
-            self._setup_optimization(muscles, scale, so)
+            self._setup_optimization(muscles, so)
 
-    def _setup_optimization(self, muscles: Muscles, scale: float, so):
+    def _setup_optimization(self, muscles: Muscles, so):
         """Arrays of the static optimization (or the given forces) of muscles' muscle set (see static_optimization)."""
         from .muscles import load_muscle_set
 
         ms = load_muscle_set(muscles.muscle_file)
         self.muscle_set = ms
+        # the points fit the muscle file's limb: scaled to the bones in use (a user trial's cycle is fitted on bones already
+        # at the subject's size, where segments.height / cycle.reference_height is 1)
+        scale = ms.scale_for(self.segments.geometry.knee_in_femur)
+        self.muscle_scale = scale
         pv = self._pv.copy()
         pv[self._kernel_muscles] = 0.0   # the rule muscles off: the kernel gives the load of the motion alone
         thigh = self.segments.thigh
         sp = np.zeros(so.N_SP)
-        sp[0:4] = muscles.vastii_tone, muscles.activation_exponent, muscles.reserve_optimal_moment, thigh.mass
-        sp[4:7] = thigh.com
-        sp[7:10] = np.diag(thigh.inertia)
-        sp[10] = 1.0 if muscles.allocation == "given" else 0.0
-        sp[11] = 1e-3   # N.m, the moment residual the solve stops at
-        sp[12:15] = [j in muscles.balanced_joints for j in ("hip", "knee", "ankle")]
-        sp[15] = 1.0 if muscles.force_length else 0.0
+        sp[so.SP_TONE], sp[so.SP_P], sp[so.SP_RESERVE] = muscles.vastii_tone, muscles.activation_exponent, muscles.reserve_optimal_moment
+        sp[so.SP_THIGH_MASS] = thigh.mass
+        sp[so.SP_THIGH_COM:so.SP_THIGH_COM + 3] = thigh.com
+        sp[so.SP_I_THIGH:so.SP_I_THIGH + 3] = np.diag(thigh.inertia)
+        sp[so.SP_MODE] = so.MODE_GIVEN if muscles.allocation == "given" else so.MODE_OPTIMIZATION
+        sp[so.SP_TOL] = so.MOMENT_TOLERANCE
+        sp[so.SP_BALANCED:so.SP_BALANCED + so.N_JOINTS] = [j in muscles.balanced_joints for j in ("hip", "knee", "ankle")]
+        sp[so.SP_FORCE_LENGTH] = 1.0 if muscles.force_length else 0.0
         n = len(ms.names)
-        self.forces = np.zeros(n)          # N, per muscle of muscle_set at the last evaluation
         self.unconverged = 0               # evaluations whose solve stopped at MAX_NEWTON (leftover in the reserves)
-        self.activations = np.zeros(n)
-        self._so_args = (pv, sp, self._M, self._S, self._work, self._out, np.ascontiguousarray(scale * ms.points),
-                         ms.body, ms.start, ms.kind, ms.group_id, ms.max_isometric_force, self.forces, self.activations,
-                         np.zeros((3, n)), np.zeros(3), np.zeros(3),
-                         np.ascontiguousarray(scale * np.c_[ms.optimal_fiber_length, ms.tendon_slack_length]))
-        self._so = so.so_values
+        # so_values' arrays in two buffers (one compiled call unboxes 2 arrays, not 18); the evaluator's outputs, forces
+        # and activations are views into them
+        fb, ib, view = so.pack(pv=pv, sp=sp, M=self._M, S=self._S, work=self._work, out=self._out, pts=scale * ms.points,
+                               fmax=ms.max_isometric_force, forces=np.zeros(n), act=np.zeros(n), Amat=np.zeros((3, n)),
+                               lam=np.zeros(3), rho=np.zeros(3),
+                               lengths=scale * np.c_[ms.optimal_fiber_length, ms.tendon_slack_length],
+                               body=ms.body, start=ms.start, kind=ms.kind, gid=ms.group_id)
+        self._out = view["out"]
+        self.forces = view["forces"]       # N, per muscle of muscle_set at the last evaluation (given: set before the call)
+        self.activations = view["act"]
+        self.moment_per_activation = view["Amat"]   # (3, n) N.m: strength x moment arm about the hip, knee, ankle
+        self._so_buffers = (fb, ib)
+        self._so_args = tuple(view[k] for k in ("pv", "sp", "M", "S", "work", "out", "pts", "body", "start", "kind", "gid",
+                                                "fmax", "forces", "act", "Amat", "lam", "rho", "lengths"))
+        self._so = so.so_step
         self._given_forces = muscles.muscle_forces if muscles.allocation == "given" else None
 
     def values(self, t: float, secondary=None, moment_arm: float = 0.045):
@@ -504,7 +518,7 @@ class LimbEvaluator:
         if self._so is not None:
             if self._given_forces is not None:
                 self.forces[:] = self._given_forces.at(float(t) / self.T)
-            status = self._so(float(t), float(add), float(irot), float(ant), float(sup), float(lat), r, *self._so_args)
+            status = self._so(float(t), float(add), float(irot), float(ant), float(sup), float(lat), r, *self._so_buffers)
             if status < 0:
                 raise ValueError(f"non-finite gait output at t = {t:.6f} s")
             if status >= 2:   # the solve stopped early: its leftover is in the reserve outputs

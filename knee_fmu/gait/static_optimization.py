@@ -20,6 +20,7 @@ backtracking on the dual function (concave), started from the unbounded p = 2 so
 The forces then pull along the lines of the actual pose: each muscle that crosses the knee (not through the patellar
 tendon) adds its pull on the shank + foot (at the distal point of its knee-crossing segment) to the tibia load; the
 quadriceps' sum is quadriceps.force. Mode 1 applies given forces (an OpenSim force file) the same way, no solve.
+The evaluator calls :func:`so_step`: :func:`so_values` on its arrays packed into two buffers (:func:`pack`).
 
 SI units, radians; frames as :mod:`.limb`.
 """
@@ -33,79 +34,147 @@ import numpy as np
 from ..core.constants import GRAVITY
 from ..core.jit import njit
 from . import kernel
+from .muscles import KINDS, REPORTED_GROUPS, RESERVE_REPORT
 
 #: layout of the static-optimization constants vector ``sp``
 SP = {name: i for i, name in enumerate((
     "tone", "p", "reserve", "thigh_mass", "thigh_com_x", "thigh_com_y", "thigh_com_z",
     "I_thigh_x", "I_thigh_y", "I_thigh_z", "mode", "tol", "hip", "knee", "ankle", "force_length"))}
+N_SP = len(SP)
+# named entries of sp: vastii tone (N), exponent p, reserve optimal moment R (N.m), thigh mass (kg), COM (m, femur
+# frame, x of 3), principal inertia (kg m^2, x of 3), MODE_*, the moment residual the solve stops at (N.m), 1/0 per joint
+# balanced by the muscles (SP_BALANCED + joint), 1/0 active force-length scaling
+SP_TONE, SP_P, SP_RESERVE, SP_THIGH_MASS, SP_THIGH_COM, SP_I_THIGH = (SP[k] for k in ("tone", "p", "reserve", "thigh_mass",
+                                                                                    "thigh_com_x", "I_thigh_x"))
+SP_MODE, SP_TOL, SP_BALANCED, SP_FORCE_LENGTH = SP["mode"], SP["tol"], SP["hip"], SP["force_length"]
+#: sp[SP_MODE]: solve the allocation, or apply the given forces
+MODE_OPTIMIZATION, MODE_GIVEN = 0.0, 1.0
+#: joints of the balance (rows of A, tau, the reserves), and bodies of the chain (muscles.BODIES)
+HIP, KNEE, ANKLE = 0, 1, 2
+N_JOINTS = 3
+PELVIS, FEMUR, TIBIA, FOOT = 0, 1, 2, 3
+KIND_LINE, KIND_QUADRICEPS = KINDS["line"], KINDS["quadriceps"]
+GROUP_HAMSTRINGS, GROUP_GASTROCNEMIUS = REPORTED_GROUPS["hamstrings"], REPORTED_GROUPS["gastrocnemius"]
+#: columns of the (n, 2) lengths array: optimal fibre length, tendon slack length (m)
+LEN_OPTIMAL, LEN_SLACK = 0, 1
 #: width of the active force-length curve exp(-(l - 1)^2 / FL_WIDTH), l the fibre length over its optimum
 #: (Thelen 2003, J Biomech Eng 125:70: gamma = 0.45)
 FL_WIDTH = 0.45
-N_SP = len(SP)
 #: extra outputs after kernel.N_OUT: reserve moments of the hip, knee and ankle (N.m, positive = the muscles' sign of
 #: the joint's moment: hip flexor, knee extensor, ankle dorsiflexor)
 N_EXTRA = 3
 MAX_NEWTON = 200
-#: a frame is "unsolved" when a reserve carries more than this (N.m)
-RESERVE_REPORT = 1.0
+#: N.m, the moment residual the solve stops at
+MOMENT_TOLERANCE = 1e-3
+# RESERVE_REPORT (N.m, muscles.py): a frame is "unsolved" when a reserve carries more than this
+#: added to so_values' status when the solve stopped at MAX_NEWTON (its leftover moment moved into the reserves)
+STATUS_UNCONVERGED = 2
+# entries of the outputs (limb.OUTPUT_FIELDS order; limb imports this module, so they are named here and checked there
+# against OUTPUT_FIELDS, see OUT_FIELDS) read or written here
+OUT_QUADRICEPS, OUT_FORCE, OUT_MOMENT, OUT_UNBALANCED, OUT_EXTENSOR = 7, 8, 11, 14, 15
+OUT_HAMSTRINGS, OUT_GASTROCNEMIUS = 20, 21
+OUT_MEDIAL_SUPPORT, OUT_LATERAL_SUPPORT = kernel.OUT_MEDIAL_SUPPORT, kernel.OUT_LATERAL_SUPPORT
+OUT_RESERVE = kernel.N_OUT
+#: index -> limb.OUTPUT_FIELDS name of each entry above
+OUT_FIELDS = {OUT_QUADRICEPS: "quadriceps_force", OUT_FORCE: "tibia_force.x", OUT_MOMENT: "tibia_moment.x",
+              OUT_UNBALANCED: "unbalanced_flexor_moment", OUT_EXTENSOR: "extensor_moment", OUT_HAMSTRINGS: "hamstrings_force",
+              OUT_GASTROCNEMIUS: "gastrocnemius_force", OUT_MEDIAL_SUPPORT: "medial_support_force",
+              OUT_LATERAL_SUPPORT: "lateral_support_force", OUT_RESERVE: "reserve_moment.hip"}
+# pv entries of the chain constants (kernel.PV): hip (pelvis frame), ankle (tibia frame), shank COM (tibia frame), foot
+# COM (foot frame), consecutive x, y, z each: the g tuple of kernel._row
+_G0 = kernel.PV_HIP
+assert (kernel.PV_ANKLE, kernel.PV_SHANK_COM, kernel.PV_FOOT_COM) == (_G0 + 3, _G0 + 6, _G0 + 9)
 
 
-@njit
-def _mv(R, v):
-    """R v for a 3 x 3 R (no BLAS call: these are small)."""
-    out = np.empty(3)
-    for i in range(3):
-        out[i] = R[i, 0] * v[0] + R[i, 1] * v[1] + R[i, 2] * v[2]
-    return out
+# the small vector algebra of the per-step balance on tuples (no array allocation per step)
+@njit(inline="always")
+def _add3(a, b):
+    return (a[0] + b[0], a[1] + b[1], a[2] + b[2])
 
 
-@njit
-def _mtv(R, v):
-    """R^T v for a 3 x 3 R."""
-    out = np.empty(3)
-    for i in range(3):
-        out[i] = R[0, i] * v[0] + R[1, i] * v[1] + R[2, i] * v[2]
-    return out
+@njit(inline="always")
+def _sub3(a, b):
+    return (a[0] - b[0], a[1] - b[1], a[2] - b[2])
 
 
-@njit
-def _vee_mmt(A, B):
-    """vee of the skew part of A B^T: 0.5 (W[2, 1] - W[1, 2], W[0, 2] - W[2, 0], W[1, 0] - W[0, 1]), W = A B^T."""
-    def w(i, j):
-        return A[i, 0] * B[j, 0] + A[i, 1] * B[j, 1] + A[i, 2] * B[j, 2]
-    out = np.empty(3)
-    out[0] = 0.5 * (w(2, 1) - w(1, 2))
-    out[1] = 0.5 * (w(0, 2) - w(2, 0))
-    out[2] = 0.5 * (w(1, 0) - w(0, 1))
-    return out
+@njit(inline="always")
+def _row3(x, k):
+    """x[k], x[k + 1], x[k + 2] of a 1-d array, or the row k of a 2-d one, as a tuple."""
+    return (x[k], x[k + 1], x[k + 2])
 
 
-@njit
-def _cross(a, b):
-    out = np.empty(3)
-    out[0] = a[1] * b[2] - a[2] * b[1]
-    out[1] = a[2] * b[0] - a[0] * b[2]
-    out[2] = a[0] * b[1] - a[1] * b[0]
-    return out
+@njit(inline="always")
+def _mv3(R, v):
+    """R v (tuple) for a 3 x 3 array R."""
+    return (R[0, 0] * v[0] + R[0, 1] * v[1] + R[0, 2] * v[2], R[1, 0] * v[0] + R[1, 1] * v[1] + R[1, 2] * v[2],
+            R[2, 0] * v[0] + R[2, 1] * v[1] + R[2, 2] * v[2])
 
 
-@njit
-def _ne(R0, R1, R2, c0, c1, c2, m, I, h):
-    """Newton-Euler of one segment: (force m (g - a), moment -(I alpha + w x I w) in ground) from its rotations (3x3,
-    ground) and COM positions (ground) at t - h, t, t + h; I: principal inertia (3,) in the segment frame."""
+@njit(inline="always")
+def _mtv3(R, v):
+    """R^T v (tuple) for a 3 x 3 array R."""
+    return (R[0, 0] * v[0] + R[1, 0] * v[1] + R[2, 0] * v[2], R[0, 1] * v[0] + R[1, 1] * v[1] + R[2, 1] * v[2],
+            R[0, 2] * v[0] + R[1, 2] * v[1] + R[2, 2] * v[2])
+
+
+@njit(inline="always")
+def _cross3(a, b):
+    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+
+
+@njit(inline="always")
+def _vee3(A, B):
+    """vee of the skew part of A B^T: 0.5 (W[2, 1] - W[1, 2], W[0, 2] - W[2, 0], W[1, 0] - W[0, 1]), W = A B^T (3 x 3 arrays)."""
+    w21 = A[2, 0] * B[1, 0] + A[2, 1] * B[1, 1] + A[2, 2] * B[1, 2]
+    w12 = A[1, 0] * B[2, 0] + A[1, 1] * B[2, 1] + A[1, 2] * B[2, 2]
+    w02 = A[0, 0] * B[2, 0] + A[0, 1] * B[2, 1] + A[0, 2] * B[2, 2]
+    w20 = A[2, 0] * B[0, 0] + A[2, 1] * B[0, 1] + A[2, 2] * B[0, 2]
+    w10 = A[1, 0] * B[0, 0] + A[1, 1] * B[0, 1] + A[1, 2] * B[0, 2]
+    w01 = A[0, 0] * B[1, 0] + A[0, 1] * B[1, 1] + A[0, 2] * B[1, 2]
+    return (0.5 * (w21 - w12), 0.5 * (w02 - w20), 0.5 * (w10 - w01))
+
+
+@njit(inline="always")
+def _ne3(R0, R1, R2, c0, c1, c2, m, I, h):
+    """Newton-Euler of one segment: (force m (g - a), moment -(I alpha + w x I w) in ground, tuples) from its rotations
+    (3 x 3, ground) and COM positions (ground, tuples) at t - h, t, t + h; I: principal inertia (tuple) in the segment
+    frame."""
     ih = 1.0 / h
-    wm = _vee_mmt(R1, R0) * ih
-    wp = _vee_mmt(R2, R1) * ih
-    w = 0.5 * (wm + wp)
-    al = (wp - wm) * ih
-    b = _mtv(R1, w)
-    c = _mtv(R1, al)
-    Ib = I * b
-    q = I * c + _cross(b, Ib)
-    acc = (c2 - 2.0 * c1 + c0) * ih * ih
-    f = np.empty(3)
-    f[0], f[1], f[2] = -m * acc[0], m * (-GRAVITY - acc[1]), -m * acc[2]
-    return f, -_mv(R1, q)
+    a = _vee3(R1, R0)
+    wm = (a[0] * ih, a[1] * ih, a[2] * ih)
+    a = _vee3(R2, R1)
+    wp = (a[0] * ih, a[1] * ih, a[2] * ih)
+    w = (0.5 * (wm[0] + wp[0]), 0.5 * (wm[1] + wp[1]), 0.5 * (wm[2] + wp[2]))
+    al = ((wp[0] - wm[0]) * ih, (wp[1] - wm[1]) * ih, (wp[2] - wm[2]) * ih)
+    b = _mtv3(R1, w)
+    c = _mtv3(R1, al)
+    Ib = (I[0] * b[0], I[1] * b[1], I[2] * b[2])
+    x = _cross3(b, Ib)
+    q = (I[0] * c[0] + x[0], I[1] * c[1] + x[1], I[2] * c[2] + x[2])
+    acc = ((c2[0] - 2.0 * c1[0] + c0[0]) * ih * ih, (c2[1] - 2.0 * c1[1] + c0[1]) * ih * ih, (c2[2] - 2.0 * c1[2] + c0[2]) * ih * ih)
+    f = (-m * acc[0], m * (-GRAVITY - acc[1]), -m * acc[2])
+    mo = _mv3(R1, q)
+    return f, (-mo[0], -mo[1], -mo[2])
+
+
+@njit
+def _bodies_into(r, ankle, R, o):
+    """Body rotations R (4, 3, 3) and origins o (4, 3), ground, of pelvis, femur, tibia, foot from a kernel._row tuple
+    (ankle: (3,) m, tibia frame), written into R and o."""
+    for k in range(9):
+        R[PELVIS, k // 3, k % 3] = r[kernel.ROW_R_PELVIS + k]
+        R[FEMUR, k // 3, k % 3] = r[kernel.ROW_R_FEMUR + k]
+        R[TIBIA, k // 3, k % 3] = r[kernel.ROW_R_TIBIA + k]
+    for k in range(3):
+        o[PELVIS, k] = r[kernel.ROW_P_PELVIS + k]
+        o[FEMUR, k] = r[kernel.ROW_P_HIP + k]
+        o[TIBIA, k] = r[kernel.ROW_P_KNEE + k]
+        R[FOOT, k, 0] = r[kernel.ROW_FOOT_X + k]
+        R[FOOT, k, 1] = r[kernel.ROW_FOOT_Y + k]
+        R[FOOT, k, 2] = R[TIBIA, k, 2]
+    a = _mv3(R[TIBIA], ankle)
+    for k in range(3):
+        o[FOOT, k] = o[TIBIA, k] + a[k]
 
 
 @njit
@@ -113,18 +182,7 @@ def _bodies(r, ankle):
     """Body rotations (4, 3, 3) and origins (4, 3), ground, of pelvis, femur, tibia, foot from a kernel._row tuple."""
     R = np.zeros((4, 3, 3))
     o = np.zeros((4, 3))
-    for k in range(9):
-        R[0, k // 3, k % 3] = r[k]
-        R[1, k // 3, k % 3] = r[15 + k]
-        R[2, k // 3, k % 3] = r[27 + k]
-    for k in range(3):
-        o[0, k] = r[9 + k]
-        o[1, k] = r[12 + k]
-        o[2, k] = r[24 + k]
-        R[3, k, 0] = r[36 + k]
-        R[3, k, 1] = r[39 + k]
-        R[3, k, 2] = R[2, k, 2]
-    o[3] = o[2] + _mv(R[2], ankle)
+    _bodies_into(r, ankle, R, o)
     return R, o
 
 
@@ -277,10 +335,24 @@ def _arm(G, k, c, ax):
 
 
 @njit
+def _chain_constants(pv):
+    """The g tuple of kernel._row from pv: hip, ankle, shank COM, foot COM (m)."""
+    return (pv[_G0], pv[_G0 + 1], pv[_G0 + 2], pv[_G0 + 3], pv[_G0 + 4], pv[_G0 + 5], pv[_G0 + 6], pv[_G0 + 7], pv[_G0 + 8],
+            pv[_G0 + 9], pv[_G0 + 10], pv[_G0 + 11])
+
+
+@njit
+def _vec3(x, k):
+    """x[k:k + 3] as a new (3,) array."""
+    return np.array([x[k], x[k + 1], x[k + 2]])
+
+
+@njit
 def _pose(pv, q, ca, sa, ci, si, ant, sup, lat):
     """kernel._row of the three stencil rows with the knee's secondary coordinates."""
-    g = (pv[9], pv[10], pv[11], pv[12], pv[13], pv[14], pv[15], pv[16], pv[17], pv[18], pv[19], pv[20])
-    kx, ky, kz = pv[6] + ant, pv[7] + sup, pv[8] + lat
+    g = _chain_constants(pv)
+    k = kernel.PV_KNEE
+    kx, ky, kz = pv[k] + ant, pv[k + 1] + sup, pv[k + 2] + lat
     r0 = kernel._row(q, 0, ca, sa, ci, si, kx, ky, kz, g)
     r1 = kernel._row(q, kernel.N_CHANNELS, ca, sa, ci, si, kx, ky, kz, g)
     r2 = kernel._row(q, 2 * kernel.N_CHANNELS, ca, sa, ci, si, kx, ky, kz, g)
@@ -300,86 +372,98 @@ def so_values(t, add, irot, ant, sup, lat, arm, pv, sp, M, S, work, out, pts, bo
     nm = fmax.shape[0]
     nrow = M.shape[0]
     ncol = M.shape[1]
-    ankle = np.array([pv[12], pv[13], pv[14]])
-    h = pv[1]
-    tone = sp[0]
+    ankle = _vec3(pv, kernel.PV_ANKLE)
+    h = pv[kernel.PV_H]
+    tone = sp[SP_TONE]
+    R_opt = sp[SP_RESERVE]
     status = 1
-    if sp[10] == 0.0:
+    if sp[SP_MODE] == MODE_OPTIMIZATION:
         # nominal limb: the moments the motion requires, and the muscles' moment arms
         st = kernel.limb_values(t, 0.0, 0.0, 0.0, 0.0, 0.0, arm, pv, M, S, work, out)
         if st < 0:
             return st
-        q = work[nrow:nrow + ncol].copy()
-        r0, r1, r2 = _pose(pv, q, 1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0)
-        R, o = _bodies(r1, ankle)
-        Ra, oa = _bodies(r0, ankle)
-        Rb, ob = _bodies(r2, ankle)
-        Rt = R[2]
-        F = _mv(Rt, out[8:11])
-        Mo = _mv(Rt, out[11:14])
-        O = o[2]
-        A = o[3]
+        r0, r1, r2 = _pose(pv, work[nrow:nrow + ncol], 1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0)
+        Rs = np.empty((3, 4, 3, 3))   # the bodies at t - h, t, t + h
+        os_ = np.empty((3, 4, 3))
+        _bodies_into(r0, ankle, Rs[0], os_[0])
+        _bodies_into(r1, ankle, Rs[1], os_[1])
+        _bodies_into(r2, ankle, Rs[2], os_[2])
+        Ra, R, Rb = Rs[0], Rs[1], Rs[2]
+        oa, o, ob = os_[0], os_[1], os_[2]
+        Rt = R[TIBIA]
+        F = _mv3(Rt, _row3(out, OUT_FORCE))
+        Mo = _mv3(Rt, _row3(out, OUT_MOMENT))
+        O = _row3(o[TIBIA], 0)
+        A = _row3(o[FOOT], 0)
         # shank about the ankle centre, the foot's share of the shank + foot moment
-        cs = np.array([pv[15], pv[16], pv[17]])
-        fs, ms = _ne(Ra[2], R[2], Rb[2], oa[2] + _mv(Ra[2], cs), O + _mv(Rt, cs), ob[2] + _mv(Rb[2], cs), pv[21],
-                     np.array([pv[23], pv[24], pv[25]]), h)
-        MA = Mo + _cross(O - A, F) - (_cross(O + _mv(Rt, cs) - A, fs) + ms)
+        cs = _row3(pv, kernel.PV_SHANK_COM)
+        Rcs = _mv3(Rt, cs)
+        fs, ms = _ne3(Ra[TIBIA], Rt, Rb[TIBIA], _add3(_row3(oa[TIBIA], 0), _mv3(Ra[TIBIA], cs)), _add3(O, Rcs),
+                      _add3(_row3(ob[TIBIA], 0), _mv3(Rb[TIBIA], cs)), pv[kernel.PV_M_SHANK], _row3(pv, kernel.PV_I_SHANK), h)
+        x1 = _cross3(_sub3(O, A), F)
+        x2 = _cross3(_sub3(_add3(O, Rcs), A), fs)
+        MA = (Mo[0] + x1[0] - (x2[0] + ms[0]), Mo[1] + x1[1] - (x2[1] + ms[1]), Mo[2] + x1[2] - (x2[2] + ms[2]))
         # thigh about the hip centre, plus the shank + foot load moved there
-        H = o[1]
-        ct = np.array([sp[4], sp[5], sp[6]])
-        ft, mt = _ne(Ra[1], R[1], Rb[1], oa[1] + _mv(Ra[1], ct), H + _mv(R[1], ct), ob[1] + _mv(Rb[1], ct), sp[3],
-                     np.array([sp[7], sp[8], sp[9]]), h)
-        MH = Mo + _cross(O - H, F) + _cross(_mv(R[1], ct), ft) + mt
-        tau = np.empty(3)
-        axes = np.empty((3, 3))
-        axes[0] = R[0][:, 2]
-        axes[1] = R[1][:, 2]
-        axes[2] = Rt[:, 2]
-        centres = np.empty((3, 3))
-        centres[0], centres[1], centres[2] = H, O, A
-        tau[0] = -(MH[0] * axes[0, 0] + MH[1] * axes[0, 1] + MH[2] * axes[0, 2])
-        tau[1] = out[15] - tone * arm
-        tau[2] = -(MA[0] * axes[2, 0] + MA[1] * axes[2, 1] + MA[2] * axes[2, 2])
+        H = _row3(o[FEMUR], 0)
+        ct = _row3(sp, SP_THIGH_COM)
+        Rf = R[FEMUR]
+        Rct = _mv3(Rf, ct)
+        ft, mt = _ne3(Ra[FEMUR], Rf, Rb[FEMUR], _add3(_row3(oa[FEMUR], 0), _mv3(Ra[FEMUR], ct)), _add3(H, Rct),
+                      _add3(_row3(ob[FEMUR], 0), _mv3(Rb[FEMUR], ct)), sp[SP_THIGH_MASS], _row3(sp, SP_I_THIGH), h)
+        x1 = _cross3(_sub3(O, H), F)
+        x2 = _cross3(Rct, ft)
+        MH = (Mo[0] + x1[0] + x2[0] + mt[0], Mo[1] + x1[1] + x2[1] + mt[1], Mo[2] + x1[2] + x2[2] + mt[2])
+        tau = np.empty(N_JOINTS)
+        axes = np.empty((N_JOINTS, 3))
+        axes[HIP] = R[PELVIS][:, 2]
+        axes[KNEE] = Rf[:, 2]
+        axes[ANKLE] = Rt[:, 2]
+        centres = np.empty((N_JOINTS, 3))
+        for u in range(3):
+            centres[HIP, u], centres[KNEE, u], centres[ANKLE, u] = H[u], O[u], A[u]
+        tau[HIP] = -(MH[0] * axes[HIP, 0] + MH[1] * axes[HIP, 1] + MH[2] * axes[HIP, 2])
+        tau[KNEE] = out[OUT_EXTENSOR] - tone * arm
+        tau[ANKLE] = -(MA[0] * axes[ANKLE, 0] + MA[1] * axes[ANKLE, 1] + MA[2] * axes[ANKLE, 2])
         G = np.empty((pts.shape[0], 3))
         _to_ground(R, o, pts, body, G)
         for i in range(nm):
             s, e = start[i], start[i + 1]
             fi = fmax[i]
-            if sp[15] != 0.0 and kind[i] == 0:
+            if sp[SP_FORCE_LENGTH] != 0.0 and kind[i] == KIND_LINE:
                 L = 0.0
                 for k in range(s, e - 1):
                     dx, dy, dz = G[k + 1, 0] - G[k, 0], G[k + 1, 1] - G[k, 1], G[k + 1, 2] - G[k, 2]
                     L += sqrt(dx * dx + dy * dy + dz * dz)
-                x = (L - lengths[i, 1]) / lengths[i, 0] - 1.0
+                x = (L - lengths[i, LEN_SLACK]) / lengths[i, LEN_OPTIMAL] - 1.0
                 fi *= np.exp(-x * x / FL_WIDTH)
-            for j in range(3):
+            for j in range(N_JOINTS):
                 Amat[j, i] = 0.0
-                if kind[i] == 1 and j == 1:
-                    Amat[j, i] = fi * arm * sp[13]
+                if kind[i] == KIND_QUADRICEPS and j == KNEE:
+                    Amat[j, i] = fi * arm * sp[SP_BALANCED + KNEE]
                     continue
-                if kind[i] == 1 and j > 0:
+                if kind[i] == KIND_QUADRICEPS and j > KNEE:
                     continue
                 k = _crossing(body, s, e, j)
-                if k >= 0 and sp[12 + j] != 0.0:   # a joint left out: its reserve carries its moment
+                if k >= 0 and sp[SP_BALANCED + j] != 0.0:   # a joint left out: its reserve carries its moment
                     Amat[j, i] = fi * _arm(G, k, centres[j], axes[j])
             forces[i] = fi   # the strength (N) at this length, times the activation below
-        it = solve_activations(Amat, tau, sp[1], sp[2], sp[11], act, rho, lam)
+        it = solve_activations(Amat, tau, sp[SP_P], R_opt, sp[SP_TOL], act, rho, lam)
         if it >= MAX_NEWTON:
-            status = 2   # stopped before the tolerance: its leftover moment is in the reserves (reported)
+            status = STATUS_UNCONVERGED   # stopped before the tolerance: its leftover moment is in the reserves (reported)
         for i in range(nm):
             forces[i] *= act[i]
     # the actual pose: the load without the muscles, plus their lines
     st = kernel.limb_values(t, add, irot, ant, sup, lat, arm, pv, M, S, work, out)
     if st < 0:
         return st
-    q = work[nrow:nrow + ncol].copy()
-    g = (pv[9], pv[10], pv[11], pv[12], pv[13], pv[14], pv[15], pv[16], pv[17], pv[18], pv[19], pv[20])
-    r1 = kernel._row(q, kernel.N_CHANNELS, cos(add), sin(add), cos(irot), sin(irot), pv[6] + ant, pv[7] + sup, pv[8] + lat, g)
+    q = work[nrow:nrow + ncol]
+    g = _chain_constants(pv)
+    k = kernel.PV_KNEE
+    r1 = kernel._row(q, kernel.N_CHANNELS, cos(add), sin(add), cos(irot), sin(irot), pv[k] + ant, pv[k + 1] + sup, pv[k + 2] + lat, g)
     R, o = _bodies(r1, ankle)
-    Rt = R[2]
-    O = o[2]
-    Fm = np.zeros(3)
-    Mm = np.zeros(3)
+    Rt = R[TIBIA]
+    O = o[TIBIA]
+    fx = fy = fz = mx = my = mz = 0.0   # the lines' force and moment at the tibia origin, ground
     Q = tone
     ham = 0.0
     gas = 0.0
@@ -387,14 +471,14 @@ def so_values(t, add, irot, ant, sup, lat, arm, pv, sp, M, S, work, out, pts, bo
         f = forces[i]
         if f == 0.0:
             continue
-        if kind[i] == 1:
+        if kind[i] == KIND_QUADRICEPS:
             Q += f
             continue
-        if gid[i] == 1:
+        if gid[i] == GROUP_HAMSTRINGS:
             ham += f
-        elif gid[i] == 2:
+        elif gid[i] == GROUP_GASTROCNEMIUS:
             gas += f
-        k = _crossing(body, start[i], start[i + 1], 1)
+        k = _crossing(body, start[i], start[i + 1], KNEE)
         if k < 0:
             continue
         ux, uy, uz = _point(R, o, pts, body, k)
@@ -403,24 +487,93 @@ def so_values(t, add, irot, ant, sup, lat, arm, pv, sp, M, S, work, out, pts, bo
         c = f / sqrt(ux * ux + uy * uy + uz * uz)
         ux, uy, uz = c * ux, c * uy, c * uz
         dx, dy, dz = dx - O[0], dy - O[1], dz - O[2]
-        Fm[0] += ux
-        Fm[1] += uy
-        Fm[2] += uz
-        Mm[0] += dy * uz - dz * uy
-        Mm[1] += dz * ux - dx * uz
-        Mm[2] += dx * uy - dy * ux
-    FT = _mtv(Rt, Fm)
-    MT = _mtv(Rt, Mm)
+        fx += ux
+        fy += uy
+        fz += uz
+        mx += dy * uz - dz * uy
+        my += dz * ux - dx * uz
+        mz += dx * uy - dy * ux
+    FT = _mtv3(Rt, (fx, fy, fz))
+    MT = _mtv3(Rt, (mx, my, mz))
     for k in range(3):
-        out[8 + k] += FT[k]
-        out[11 + k] += MT[k]
-    out[7] = Q
-    out[14] = max(-sp[2] * rho[1], 0.0)
-    out[20] = ham
-    out[21] = gas
-    out[22] = 0.0
-    out[23] = 0.0
-    n0 = kernel.N_OUT
-    for j in range(3):
-        out[n0 + j] = sp[2] * rho[j]
-    return st + 2 if status == 2 else st
+        out[OUT_FORCE + k] += FT[k]
+        out[OUT_MOMENT + k] += MT[k]
+    out[OUT_QUADRICEPS] = Q
+    out[OUT_UNBALANCED] = max(-R_opt * rho[KNEE], 0.0)
+    out[OUT_HAMSTRINGS] = ham
+    out[OUT_GASTROCNEMIUS] = gas
+    out[OUT_MEDIAL_SUPPORT] = 0.0
+    out[OUT_LATERAL_SUPPORT] = 0.0
+    for j in range(N_JOINTS):
+        out[OUT_RESERVE + j] = R_opt * rho[j]
+    return st + STATUS_UNCONVERGED if status == STATUS_UNCONVERGED else st
+
+
+# ---------------------------------------------------------------- one call with two arguments
+#: header of the int buffer of :func:`pack` / :func:`so_step`: sizes, then the offsets of so_values' float arrays in the
+#: float buffer and of its int arrays in the int buffer (a compiled call unboxes each array argument: two instead of
+#: eighteen keep the per-step call cheap)
+IB = {name: i for i, name in enumerate((
+    "n", "m", "M_rows", "M_cols", "S_rows", "S_cols", "work_len",
+    "pv", "sp", "M", "S", "work", "out", "pts", "fmax", "forces", "act", "Amat", "lam", "rho", "lengths",
+    "body", "start", "kind", "gid"))}
+N_IB = len(IB)
+_FLOAT_ARRAYS = ("pv", "sp", "M", "S", "work", "out", "pts", "fmax", "forces", "act", "Amat", "lam", "rho", "lengths")
+_INT_ARRAYS = ("body", "start", "kind", "gid")
+(IB_N, IB_M, IB_M_ROWS, IB_M_COLS, IB_S_ROWS, IB_S_COLS, IB_WORK_LEN, IB_PV, IB_SP, IB_MM, IB_SS, IB_WORK, IB_OUT, IB_PTS,
+ IB_FMAX, IB_FORCES, IB_ACT, IB_AMAT, IB_LAM, IB_RHO, IB_LENGTHS, IB_BODY, IB_START, IB_KIND, IB_GID) = range(N_IB)
+
+
+def pack(**arrays):
+    """(fb, ib, views): so_values' arrays (keyword names as its parameters) copied into one float64 buffer fb and one
+    int64 buffer ib (header IB), and views of each into them (name -> array sharing fb's or ib's memory: the outputs
+    out, forces, act, Amat, lam, rho are read there after :func:`so_step`)."""
+    fl = {k: np.ascontiguousarray(arrays[k], float) for k in _FLOAT_ARRAYS}
+    it = {k: np.ascontiguousarray(arrays[k], np.int64) for k in _INT_ARRAYS}
+    fb = np.zeros(sum(a.size for a in fl.values()))
+    ib = np.zeros(N_IB + sum(a.size for a in it.values()), np.int64)
+    ib[IB["n"]], ib[IB["m"]] = fl["fmax"].size, fl["pts"].shape[0]
+    ib[IB["M_rows"]], ib[IB["M_cols"]] = fl["M"].shape
+    ib[IB["S_rows"]], ib[IB["S_cols"]] = fl["S"].shape
+    ib[IB["work_len"]] = fl["work"].size
+    views, k = {}, 0
+    for name, a in fl.items():
+        fb[k:k + a.size] = a.ravel()
+        ib[IB[name]] = k
+        views[name] = fb[k:k + a.size].reshape(a.shape)
+        k += a.size
+    k = N_IB
+    for name, a in it.items():
+        ib[k:k + a.size] = a
+        ib[IB[name]] = k
+        views[name] = ib[k:k + a.size]
+        k += a.size
+    return fb, ib, views
+
+
+@njit
+def so_step(t, add, irot, ant, sup, lat, arm, fb, ib):
+    """:func:`so_values` on the buffers of :func:`pack` (same return value; outputs in fb's out, forces, act, ... views)."""
+    n, m = ib[IB_N], ib[IB_M]
+    o = ib[IB_MM]
+    M = fb[o:o + ib[IB_M_ROWS] * ib[IB_M_COLS]].reshape((ib[IB_M_ROWS], ib[IB_M_COLS]))
+    o = ib[IB_SS]
+    S = fb[o:o + ib[IB_S_ROWS] * ib[IB_S_COLS]].reshape((ib[IB_S_ROWS], ib[IB_S_COLS]))
+    pv = fb[ib[IB_PV]:ib[IB_PV] + kernel.N_PV]
+    sp = fb[ib[IB_SP]:ib[IB_SP] + N_SP]
+    work = fb[ib[IB_WORK]:ib[IB_WORK] + ib[IB_WORK_LEN]]
+    out = fb[ib[IB_OUT]:ib[IB_OUT] + kernel.N_OUT + N_EXTRA]
+    pts = fb[ib[IB_PTS]:ib[IB_PTS] + 3 * m].reshape((m, 3))
+    fmax = fb[ib[IB_FMAX]:ib[IB_FMAX] + n]
+    forces = fb[ib[IB_FORCES]:ib[IB_FORCES] + n]
+    act = fb[ib[IB_ACT]:ib[IB_ACT] + n]
+    Amat = fb[ib[IB_AMAT]:ib[IB_AMAT] + N_JOINTS * n].reshape((N_JOINTS, n))
+    lam = fb[ib[IB_LAM]:ib[IB_LAM] + N_JOINTS]
+    rho = fb[ib[IB_RHO]:ib[IB_RHO] + N_JOINTS]
+    lengths = fb[ib[IB_LENGTHS]:ib[IB_LENGTHS] + 2 * n].reshape((n, 2))
+    body = ib[ib[IB_BODY]:ib[IB_BODY] + m]
+    start = ib[ib[IB_START]:ib[IB_START] + n + 1]
+    kind = ib[ib[IB_KIND]:ib[IB_KIND] + n]
+    gid = ib[ib[IB_GID]:ib[IB_GID] + n]
+    return so_values(t, add, irot, ant, sup, lat, arm, pv, sp, M, S, work, out, pts, body, start, kind, gid, fmax,
+                     forces, act, Amat, lam, rho, lengths)
