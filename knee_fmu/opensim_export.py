@@ -602,7 +602,8 @@ def export_osim(model, out, flexion=DEFAULT_FLEXION, overwrite=False):
 
 __all__ = ["build_opensim_model", "export_osim", "patella_function_error", "closed_shell", "half_space_orientation", "rim_mesh",
            "OpenSimUnavailable", "patella_function_kind", "TF_COORDINATES", "PF_COORDINATE", "default_solution", "load_opensim",
-           "forward_to_rest", "check_state", "coordinate_values", "model_name", "output_files"]
+           "forward_to_rest", "check_state", "coordinate_values", "model_name", "output_files", "OpenSimStatics",
+           "rim_gradient_squared"]
 
 
 def coordinate_values(m, state):
@@ -677,3 +678,71 @@ def forward_to_rest(m, state, accuracy=1e-7, chunk=0.05, t_max=4.0, rest=(1e-9, 
         if quiet >= 2:
             break
     return q_last, t
+
+
+class OpenSimStatics:
+    """OpenSim's own generalized forces and static equilibrium of a loaded model (:func:`load_opensim`), flexion locked.
+
+    :meth:`forces` is minus OpenSim's inverse dynamics at zero speeds and accelerations (every force of the file, the
+    vastii at the controller's tone, a tibia load if any): the applied generalized forces (7,) on TF_COORDINATES then
+    PF_COORDINATE (N.m/rad on rotations, N on translations), the rims' flexion coordinates set to the knee's.
+    :meth:`rest` solves forces = 0 on the six free coordinates by Newton (central differences of ``step``): where a
+    damped forward simulation comes to rest, without integrating (a diagnostic, seconds instead of minutes)."""
+
+    def __init__(self, m, state):
+        osim = import_opensim()
+        self.osim, self.m, self.state = osim, m, state
+        self.cs = m.getCoordinateSet()
+        names = TF_COORDINATES + (PF_COORDINATE,)
+        self.u_index = []
+        for name in names:
+            for other in names:
+                self.cs.get(other).setSpeedValue(state, 0.0)
+            self.cs.get(name).setSpeedValue(state, 1.0)
+            u = state.getU()
+            self.u_index.append([u.get(i) for i in range(u.size())].index(1.0))
+        for name in names:
+            self.cs.get(name).setSpeedValue(state, 0.0)
+        self.rims = [meniscus_coordinate(side) for side in ("medial", "lateral") if self.cs.contains(meniscus_coordinate(side))]
+        self.solver = osim.InverseDynamicsSolver(m)
+
+    def forces(self, q):
+        """Applied generalized forces (7,) at coordinates q (7,) with zero speeds."""
+        for name, value in zip(TF_COORDINATES + (PF_COORDINATE,), np.asarray(q, float)):
+            self.cs.get(name).setValue(self.state, float(value), False)
+        for name in self.rims:
+            self.cs.get(name).setValue(self.state, float(q[0]), False)
+        self.m.realizeVelocity(self.state)
+        tau = self.solver.solve(self.state, self.osim.Vector(self.state.getNU(), 0.0))
+        return -np.array([tau.get(i) for i in range(tau.size())])[self.u_index]
+
+    def rest(self, q0, tolerance=1e-9, step=1e-8, max_iterations=30):
+        """(q (7,), largest free generalized force left (N or N.m), iterations): OpenSim's static equilibrium near q0
+        (7,) with q0's flexion. Raises KneeFmuError when Newton does not reach ``tolerance``."""
+        q = np.array(q0, float)
+        for it in range(max_iterations + 1):
+            r = self.forces(q)[1:]
+            if np.max(np.abs(r)) <= tolerance:
+                return q, float(np.max(np.abs(r))), it
+            J = np.zeros((6, 6))
+            for j in range(6):
+                e = np.zeros(7)
+                e[1 + j] = step
+                J[:, j] = (self.forces(q + e)[1:] - self.forces(q - e)[1:]) / (2.0 * step)
+            q[1:] += np.linalg.solve(J, -r)
+        raise KneeFmuError(f"OpenSim static equilibrium: {max_iterations} Newton iterations left {np.max(np.abs(r)):.1e} "
+                           f"(N or N.m) > {tolerance:g}")
+
+
+def rim_gradient_squared(model, ci, psi):
+    """|grad d|^2 (1) of compartment ci's rim compression d (m, along the plane's normal) on the straight wedge, at the
+    rim's elliptic angle psi (rad, array; dx = r cos psi, kappa dz = r sin psi from the rim centre): the project's rim
+    pushes k A d |grad d| along grad d, a distance-based ElasticFoundationForce k' A d / |grad d| (docs/opensim_export.md,
+    Meniscal rims); the two agree where |grad d|^2 = k'/k, i.e. 1 + s^2 (:func:`rim_stiffness`)."""
+    from .mechanics.meniscus import MEN_KAPPA, MEN_SLOPE
+
+    g = model.meniscus_geometry[ci]
+    s, kappa, n = float(g[MEN_SLOPE]), float(g[MEN_KAPPA]), np.asarray(model.plane_normal[ci], float)
+    psi = np.asarray(psi, float)
+    grad_u = np.stack([np.cos(psi), np.zeros_like(psi), kappa * np.sin(psi)], -1)
+    return np.sum((s * grad_u - n) ** 2, axis=-1)
