@@ -330,27 +330,72 @@ def meniscus_coordinate(side):
     return f"meniscus_{side}_flexion_r"
 
 
-def _add_rim(osim, m, model, ci, side, femur_mesh, tibia, mesh_dir, flexion):
+def meniscus_slide_coordinates(side):
+    """A mobile meniscus's two coordinates (m): its displacement along its plane, tibia-frame x and z components."""
+    return f"meniscus_{side}_tx_r", f"meniscus_{side}_tz_r"
+
+
+def horn_expression(kh, slack, component):
+    """Lepton expression of dV_h/d(delta_<component>) (N) of the horn law (mechanics.meniscus.horn_energy) in the bushing's
+    deflections delta_x, delta_z (m, the meniscus's displacement in tibia axes): (HORN_FLOOR kh + kh phi(s)) delta, with
+    phi = s / (2 slack) over the slack (s = |(delta_x, delta_z)| <= slack) and 1 - slack / (2 s) beyond (kh when no slack)."""
+    from .mechanics.meniscus import HORN_FLOOR
+
+    k0, kh, e = HORN_FLOOR * float(kh), float(kh), float(slack)
+    if e <= 0.0:
+        return f"({k0 + kh!r})*delta_{component}"
+    s = "sqrt(delta_x^2+delta_z^2)"
+    phi = f"({s}/({2.0 * e!r})+step({s}-({e!r}))*(1-({e!r})/(2*max({s},1e-30))-{s}/({2.0 * e!r})))"
+    return f"(({k0!r})+({kh!r})*{phi})*delta_{component}"
+
+
+def meniscus_shift(model, q):
+    """(2, 2) m: each mobile meniscus's displacement (tibia x, z) at the project's pose q (7,) with the vastii at their tone
+    (the inner minimum of mechanics.meniscus.mobile_solve); zeros for fixed rims."""
+    from .equilibrium import residual, solve_data
+
+    if model.meniscus != "mobile":
+        return np.zeros((2, 2))
+    with solve_data(model) as d:
+        residual(model, np.asarray(q, float), model.quadriceps_tone, data=d)
+        return np.array(d.men_shift, float)
+
+
+def meniscus_damping(model, ci):
+    """N.s/m on a mobile meniscus's slide coordinates: twice sqrt(k m) for its horn stiffness (at least 1e4 N/m) and
+    MENISCUS_MASS (about critical: it comes to rest with the knee)."""
+    from .mechanics.meniscus import MEN_KH
+
+    return 2.0 * math.sqrt(max(float(model.meniscus_geometry[ci][MEN_KH]), 1e4) * MENISCUS_MASS)
+
+
+def _add_rim(osim, m, model, ci, side, femur_mesh, tibia, mesh_dir, flexion, shift=(0.0, 0.0)):
     """Compartment ci's meniscal rim: a body ``meniscus_<side>_r`` on the tibia that moves with flexion as the project's
     rim centre does (CustomJoint translations ``flexion * travel`` along the plane, flexion coupled to knee_flex_r by a
     CoordinateCouplerConstraint), the rim mesh on it (``rim_<side>.obj``, :func:`rim_mesh` at flexion 0 in its frame)
     and an ElasticFoundationForce ``meniscus_<side>`` between it and the compartment's femoral mesh (OpenSim's nearest
-    equivalent of the rim law; the file's parameters from :func:`rim_springs_on_femur`, docs/opensim_export.md)."""
-    from .mechanics.meniscus import MEN_DCX, MEN_DCZ, MEN_K
+    equivalent of the rim law; the file's parameters from :func:`rim_springs_on_femur`, docs/opensim_export.md).
+
+    Kind "mobile": the flexion-coupled body is ``meniscus_<side>_seat_r`` and the rim body slides on it along the plane
+    (CustomJoint ``meniscus_<side>_slide_r``, coordinates :func:`meniscus_slide_coordinates`, default ``shift`` (2,) m),
+    held by its horns (``meniscus_<side>_horns``, an ExpressionBasedBushingForce of the horn law, :func:`horn_expression`)
+    and damped (:func:`meniscus_damping`)."""
+    from .mechanics.meniscus import MEN_DCX, MEN_DCZ, MEN_K, MEN_KH, MEN_SLACK
 
     zero = osim.Vec3(0.0)
     g = model.meniscus_geometry[ci]
     n = np.asarray(model.plane_normal[ci], float)
     travel = np.array([g[MEN_DCX], 0.0, g[MEN_DCZ]])
     travel[1] = -(n[0] * travel[0] + n[2] * travel[2]) / n[1]      # along the plane: the rim keeps its heights
-    body = osim.Body(f"meniscus_{side}_r", MENISCUS_MASS, zero, osim.Inertia(1e-7, 1e-7, 1e-7))
-    m.addBody(body)
+    mobile = model.meniscus == "mobile"
+    seat = osim.Body(f"meniscus_{side}_seat_r" if mobile else f"meniscus_{side}_r", MENISCUS_MASS, zero, osim.Inertia(1e-7, 1e-7, 1e-7))
+    m.addBody(seat)
     st = osim.SpatialTransform()
     coordinate = meniscus_coordinate(side)
     for i, axis in enumerate(((1, 0, 0), (0, 1, 0), (0, 0, 1))):
         _axis(osim, st, i, axis, None, osim.Constant(0.0))
         _axis(osim, st, 3 + i, axis, coordinate, _linear(osim, float(travel[i])))
-    joint = osim.CustomJoint(f"meniscus_{side}_r", tibia, zero, zero, body, zero, zero, st)
+    joint = osim.CustomJoint(seat.getName(), tibia, zero, zero, seat, zero, zero, st)
     m.addJoint(joint)
     _coordinate(joint, 0, coordinate, flexion, *model.flexion_range)
     coupler = osim.CoordinateCouplerConstraint()
@@ -359,6 +404,35 @@ def _add_rim(osim, m, model, ci, side, femur_mesh, tibia, mesh_dir, flexion):
     coupler.setDependentCoordinateName(coordinate)
     coupler.setFunction(osim.LinearFunction(1.0, 0.0))
     m.addConstraint(coupler)
+    body = seat
+    if mobile:
+        body = osim.Body(f"meniscus_{side}_r", MENISCUS_MASS, zero, osim.Inertia(1e-7, 1e-7, 1e-7))
+        m.addBody(body)
+        # displacement tx a_x + tz a_z along the plane: a_x = (1, -n_x / n_y, 0), a_z = (0, -n_z / n_y, 1) (tibia frame)
+        a_x, a_z = np.array([1.0, -n[0] / n[1], 0.0]), np.array([0.0, -n[2] / n[1], 1.0])
+        st = osim.SpatialTransform()
+        names = meniscus_slide_coordinates(side)
+        for i, axis in enumerate(((1, 0, 0), (0, 1, 0), (0, 0, 1))):
+            _axis(osim, st, i, axis, None, osim.Constant(0.0))
+        _axis(osim, st, 3, a_x / np.linalg.norm(a_x), names[0], _linear(osim, float(np.linalg.norm(a_x))))
+        _axis(osim, st, 4, a_z / np.linalg.norm(a_z), names[1], _linear(osim, float(np.linalg.norm(a_z))))
+        _axis(osim, st, 5, n, None, osim.Constant(0.0))
+        slide = osim.CustomJoint(f"meniscus_{side}_slide_r", seat, zero, zero, body, zero, zero, st)
+        m.addJoint(slide)
+        for i, name in enumerate(names):
+            _coordinate(slide, i, name, float(shift[i]), -TRANSLATION_RANGE, TRANSLATION_RANGE)
+            d = osim.SpringGeneralizedForce(name)
+            d.setName(f"{name}_damping")
+            d.setStiffness(0.0)
+            d.setRestLength(0.0)
+            d.setViscosity(meniscus_damping(model, ci))
+            m.addForce(d)
+        horns = osim.ExpressionBasedBushingForce(f"meniscus_{side}_horns", seat, zero, zero, body, zero, zero)
+        horns.setFxExpression(horn_expression(g[MEN_KH], g[MEN_SLACK], "x"))
+        horns.setFzExpression(horn_expression(g[MEN_KH], g[MEN_SLACK], "z"))
+        for name in ("setFyExpression", "setMxExpression", "setMyExpression", "setMzExpression"):
+            getattr(horns, name)("0")
+        m.addForce(horns)
     v, f = rim_mesh(model, ci, 0.0)
     fname = f"rim_{side}.obj"
     write_obj(Path(mesh_dir) / fname, v, f)
@@ -394,6 +468,7 @@ def build_opensim_model(model, mesh_dir, flexion=DEFAULT_FLEXION, damping=True):
     osim = import_opensim()
     check_flexion(model, flexion)
     q0 = np.asarray(default_solution(model, flexion).q, float)
+    shift = meniscus_shift(model, q0)
     mesh_dir = Path(mesh_dir)
     mesh_dir.mkdir(parents=True, exist_ok=True)
     m = osim.Model()
@@ -498,7 +573,7 @@ def build_opensim_model(model, mesh_dir, flexion=DEFAULT_FLEXION, damping=True):
         ef.setViscousFriction(0.0)
         m.addForce(ef)
         if model.meniscus != "none":
-            _add_rim(osim, m, model, ci, side, cm, tibia, mesh_dir, flexion)
+            _add_rim(osim, m, model, ci, side, cm, tibia, mesh_dir, flexion, shift[ci])
 
     # vastii along the quadriceps line
     quad = osim.PathActuator()
@@ -693,22 +768,30 @@ class OpenSimStatics:
         osim = import_opensim()
         self.osim, self.m, self.state = osim, m, state
         self.cs = m.getCoordinateSet()
-        names = TF_COORDINATES + (PF_COORDINATE,)
+        slides = [c for side in ("medial", "lateral") for c in meniscus_slide_coordinates(side)]
+        self.names = TF_COORDINATES + (PF_COORDINATE,) + tuple(c for c in slides if self.cs.contains(c))
         self.u_index = []
-        for name in names:
-            for other in names:
+        for name in self.names:
+            for other in self.names:
                 self.cs.get(other).setSpeedValue(state, 0.0)
             self.cs.get(name).setSpeedValue(state, 1.0)
             u = state.getU()
             self.u_index.append([u.get(i) for i in range(u.size())].index(1.0))
-        for name in names:
+        for name in self.names:
             self.cs.get(name).setSpeedValue(state, 0.0)
         self.rims = [meniscus_coordinate(side) for side in ("medial", "lateral") if self.cs.contains(meniscus_coordinate(side))]
         self.solver = osim.InverseDynamicsSolver(m)
 
+    def full(self, q):
+        """q (7,) extended by the mobile menisci's slide coordinates at their values in the state (m)."""
+        q = np.asarray(q, float)
+        extra = [self.cs.get(c).getValue(self.state) for c in self.names[len(q):]]
+        return np.concatenate([q, extra])
+
     def forces(self, q):
-        """Applied generalized forces (7,) at coordinates q (7,) with zero speeds."""
-        for name, value in zip(TF_COORDINATES + (PF_COORDINATE,), np.asarray(q, float)):
+        """Applied generalized forces (len(names),) at coordinates q (7 or len(names),) with zero speeds."""
+        q = self.full(q)
+        for name, value in zip(self.names, q):
             self.cs.get(name).setValue(self.state, float(value), False)
         for name in self.rims:
             self.cs.get(name).setValue(self.state, float(q[0]), False)
@@ -716,20 +799,29 @@ class OpenSimStatics:
         tau = self.solver.solve(self.state, self.osim.Vector(self.state.getNU(), 0.0))
         return -np.array([tau.get(i) for i in range(tau.size())])[self.u_index]
 
-    def rest(self, q0, tolerance=1e-9, step=1e-8, max_iterations=30):
-        """(q (7,), largest free generalized force left (N or N.m), iterations): OpenSim's static equilibrium near q0
-        (7,) with q0's flexion. Raises KneeFmuError when Newton does not reach ``tolerance``."""
-        q = np.array(q0, float)
+    def rest(self, q0, tolerance=1e-8, step=1e-8, max_iterations=40):
+        """(q (len(names),), largest free generalized force left (N or N.m), iterations): OpenSim's static equilibrium
+        near q0 (7 or len(names),; the menisci's slides from the state when not given) with q0's flexion. Raises
+        KneeFmuError when Newton does not reach ``tolerance``."""
+        q = self.full(q0).copy()
+        nf = len(q) - 1
         for it in range(max_iterations + 1):
             r = self.forces(q)[1:]
             if np.max(np.abs(r)) <= tolerance:
                 return q, float(np.max(np.abs(r))), it
-            J = np.zeros((6, 6))
-            for j in range(6):
-                e = np.zeros(7)
+            J = np.zeros((nf, nf))
+            for j in range(nf):
+                e = np.zeros(len(q))
                 e[1 + j] = step
                 J[:, j] = (self.forces(q + e)[1:] - self.forces(q - e)[1:]) / (2.0 * step)
-            q[1:] += np.linalg.solve(J, -r)
+            dq = np.linalg.lstsq(J, -r, rcond=None)[0]
+            for _ in range(12):           # backtracking on the largest generalized force (contact faces enter and leave)
+                trial = q.copy()
+                trial[1:] += dq
+                if np.max(np.abs(self.forces(trial)[1:])) < np.max(np.abs(r)):
+                    break
+                dq *= 0.5
+            q = trial
         raise KneeFmuError(f"OpenSim static equilibrium: {max_iterations} Newton iterations left {np.max(np.abs(r)):.1e} "
                            f"(N or N.m) > {tolerance:g}")
 
