@@ -245,3 +245,117 @@ def test_rims_follow_flexion(osim, default, tmp_path):
         assert shift[0] == pytest.approx(flexion * g[MEN_DCX], abs=1e-12)
         assert shift[2] == pytest.approx(flexion * g[MEN_DCZ], abs=1e-12)
         assert shift @ default.plane_normal[ci] == pytest.approx(0.0, abs=1e-12), "along the plateau plane"
+
+
+# --- OpenSim's static rest and the rims' law; the mobile meniscus --------------------------------------------------------
+MOBILE = ROOT / "models" / "meniscus_mobile_knee.toml"
+
+#: OpenSim's rest against solve_equilibrium for the models with rims (measured with tools/osim_settle_matrix.py --static,
+#: docs/opensim_export.md): the rims' elastic foundation is not the project's rim law (the difference is the law's, below);
+#: limits 1.5 x the measured difference at the pose tested
+RIM_POSE_LIMITS = {"default_30_-100": (1.5 * 3.4e-2, 1.5 * 4.5e-2), "mobile_0_0": (1.5 * 4.6e-2, 1.5 * 1.7e-2)}
+
+
+@pytest.fixture(scope="module")
+def mobile():
+    return load_model(MOBILE)
+
+
+def _static(model, folder, flexion_deg, fx):
+    """(OpenSim's static rest q (7 + slides,), the project's equilibrium, the OpenSimStatics)."""
+    flexion = math.radians(flexion_deg)
+    path = ox.export_osim(model, Path(folder) / "knee.osim", flexion=flexion, overwrite=True)
+    ref = solve_equilibrium(model, flexion, load=TibiaLoad(force=(fx, 0.0, 0.0)), tolerance=ox.EQUILIBRIUM_TOLERANCE[0],
+                            moment_tolerance=ox.EQUILIBRIUM_TOLERANCE[1])
+    m, state = ox.load_opensim(path, flexion, force=(fx, 0.0, 0.0))
+    statics = ox.OpenSimStatics(m, state)
+    start = np.concatenate([ref.q, ox.meniscus_shift(model, ref.q).ravel()]) if len(statics.names) > 7 else ref.q
+    q, left, _ = statics.rest(start)
+    assert left <= 1e-8
+    return q, ref, statics
+
+
+def test_rim_gradient_squared_spans_the_mapped_stiffness(default):
+    """The rim law's |grad d|^2 varies around the rim (plane tilt and elliptic radius); the export's k (1 + s^2) is its
+    value on a level, circular rim only: the source of the default knee's settle difference."""
+    from knee_fmu.mechanics.meniscus import MEN_SLOPE
+
+    psi = np.linspace(0.0, 2.0 * math.pi, 721)
+    for ci in range(2):
+        g2 = ox.rim_gradient_squared(default, ci, psi)
+        s = default.meniscus_geometry[ci][MEN_SLOPE]
+        assert g2.min() < 1.0 + s * s < g2.max()
+        assert g2.max() - g2.min() > 0.4
+
+
+@pytest.mark.integration
+def test_planes_knee_static_rest_is_the_projects_equilibrium(osim, planes, tmp_path):
+    q, ref, _ = _static(planes, tmp_path, 60.0, -100.0)
+    d = q[:7] - ref.q
+    assert np.degrees(np.max(np.abs(d[:3]))) <= POSE_DEG, d
+    assert 1e3 * np.max(np.abs(d[3:])) <= POSE_MM, d
+
+
+@pytest.mark.integration
+def test_default_knee_rest_differs_by_the_rim_law_only(osim, default, tmp_path):
+    """At OpenSim's rest (30 deg, 100 N posterior, the matrix's largest difference) the project's force map leaves a
+    residual, and all of it is the rims' law: the project's rim generalized forces minus OpenSim's rim forces there. Every
+    other force (ligaments, cartilage, vastii, load) balances as in OpenSim to round-off."""
+    import dataclasses
+
+    from knee_fmu.equilibrium import residual
+
+    q, ref, statics = _static(default, tmp_path, 30.0, -100.0)
+    d = q[:7] - ref.q
+    deg, mm = RIM_POSE_LIMITS["default_30_-100"]
+    assert np.degrees(np.max(np.abs(d[:3]))) <= deg, d
+    assert 1e3 * np.max(np.abs(d[3:])) <= mm, d
+    load = TibiaLoad(force=(-100.0, 0.0, 0.0))
+    r = residual(default, q[:7], default.quadriceps_tone, load)
+    assert np.max(np.abs(r)) > 1.0, "the rims' law differs: the project is out of balance at OpenSim's rest"
+    forces = statics.m.getForceSet()
+    for side in ("medial", "lateral"):
+        forces.get(f"meniscus_{side}").setAppliesForce(statics.state, False)
+    without_rims = statics.forces(q)[1:7]
+    r_without = residual(dataclasses.replace(default, meniscus="none"), q[:7], default.quadriceps_tone, load)
+    np.testing.assert_allclose(r_without, without_rims, atol=1e-8)
+
+
+@pytest.mark.integration
+def test_mobile_meniscus_horns_are_the_horn_law(osim, mobile, tmp_path):
+    """The exported horns (ExpressionBasedBushingForce) give each slide coordinate minus the horn law's gradient
+    (mechanics.meniscus.horn_energy) to round-off, over and beyond the slack; the default slides are the project's."""
+    from knee_fmu.mechanics.meniscus import MEN_KH, MEN_SLACK, horn_energy
+
+    m, state = ox.load_opensim(ox.export_osim(mobile, tmp_path / "mobile.osim"))
+    statics = ox.OpenSimStatics(m, state)
+    assert statics.names[7:] == ox.meniscus_slide_coordinates("medial") + ox.meniscus_slide_coordinates("lateral")
+    q0 = statics.full(ox.default_solution(mobile).q)
+    np.testing.assert_allclose(q0[7:], ox.meniscus_shift(mobile, q0[:7]).ravel(), atol=1e-12)
+    for side in ("medial", "lateral"):
+        m.getForceSet().get(f"meniscus_{side}").setAppliesForce(statics.state, False)
+    for ci in range(2):
+        g = mobile.meniscus_geometry[ci]
+        for mx, mz in [(1e-3, 0.0), (3e-3, -2e-3), (6e-3, 1e-3)]:
+            q = q0.copy()
+            q[7 + 2 * ci], q[8 + 2 * ci] = mx, mz
+            Q = statics.forces(q)
+            _, gx, gz, *_ = horn_energy(g[MEN_KH], g[MEN_SLACK], mx, mz)
+            assert Q[7 + 2 * ci] == pytest.approx(-gx, rel=1e-9, abs=1e-9)
+            assert Q[8 + 2 * ci] == pytest.approx(-gz, rel=1e-9, abs=1e-9)
+
+
+@pytest.mark.integration
+def test_mobile_meniscus_knee_rests_near_the_projects_mobile_equilibrium(osim, mobile, tmp_path):
+    """The mobile export rests within its rims' law difference of the project's mobile equilibrium (0 deg, unloaded),
+    where rims fixed at the seat (the earlier export) would be 0.9 deg away."""
+    import dataclasses
+
+    q, ref, _ = _static(mobile, tmp_path, 0.0, 0.0)
+    d = q[:7] - ref.q
+    deg, mm = RIM_POSE_LIMITS["mobile_0_0"]
+    assert np.degrees(np.max(np.abs(d[:3]))) <= deg, d
+    assert 1e3 * np.max(np.abs(d[3:])) <= mm, d
+    fixed = solve_equilibrium(dataclasses.replace(mobile, meniscus="rim"), 0.0, tolerance=ox.EQUILIBRIUM_TOLERANCE[0],
+                              moment_tolerance=ox.EQUILIBRIUM_TOLERANCE[1])
+    assert np.degrees(np.max(np.abs(fixed.q[1:3] - ref.q[1:3]))) > 10 * deg, "fixed rims would not do"

@@ -10,6 +10,8 @@ file as exported stays finite.
     python tools/osim_settle_matrix.py                       # planes and default knees, 0/30/60/90 deg, 0 and +-100 N
     python tools/osim_settle_matrix.py --model models/planes_knee.toml --flexion-deg 30
     python tools/osim_settle_matrix.py --rim-forces          # rim forces, project against OpenSim, at the project's poses
+    python tools/osim_settle_matrix.py --static              # OpenSim's static rest (no integration) and the force balance
+                                                             # there with the project's force map (rim law difference)
 """
 
 from __future__ import annotations
@@ -47,6 +49,47 @@ def settle_case(model, folder, flexion_deg, fx):
     ref = solve_equilibrium(model, flexion, model.quadriceps_tone, load=TibiaLoad(force=(fx, 0.0, 0.0)),
                             tolerance=ox.EQUILIBRIUM_TOLERANCE[0], moment_tolerance=ox.EQUILIBRIUM_TOLERANCE[1])
     return q - ref.q, t, wall
+
+
+def static_case(model, folder, flexion_deg, fx):
+    """OpenSim's static rest (opensim_export.OpenSimStatics.rest, no integration) against the project's equilibrium, and the
+    force balance at OpenSim's rest with the project's force map: (difference q (7,), project residual there (6,), the
+    project's rim generalized forces minus OpenSim's there (6,), largest slide difference of mobile menisci m) or None."""
+    import dataclasses
+
+    from knee_fmu.equilibrium import residual
+
+    flexion = math.radians(flexion_deg)
+    path = ox.export_osim(model, Path(folder) / f"static_{flexion_deg:g}.osim", flexion=flexion, overwrite=True)
+    load = TibiaLoad(force=(fx, 0.0, 0.0))
+    ref = solve_equilibrium(model, flexion, model.quadriceps_tone, load=load, tolerance=ox.EQUILIBRIUM_TOLERANCE[0],
+                            moment_tolerance=ox.EQUILIBRIUM_TOLERANCE[1])
+    m, state = ox.load_opensim(path, flexion, force=(fx, 0.0, 0.0))
+    statics = ox.OpenSimStatics(m, state)
+    shift = ox.meniscus_shift(model, ref.q)
+    start = np.concatenate([ref.q, shift.ravel()]) if len(statics.names) > 7 else ref.q
+    try:
+        q, _, _ = statics.rest(start)
+    except ox.KneeFmuError as exc:
+        print(f"  {Path(str(model.source)).stem} {flexion_deg:g} deg {fx:+g} N: {exc}", file=sys.stderr)
+        return None
+    r = residual(model, q[:7], model.quadriceps_tone, load)
+    rims = [f"meniscus_{side}" for side in ("medial", "lateral") if m.getForceSet().contains(f"meniscus_{side}")]
+    rim_difference = np.zeros(6)
+    if rims:
+        no_rims = dataclasses.replace(model, meniscus="none")
+        Q = statics.forces(q)
+        for name in rims:
+            m.getForceSet().get(name).setAppliesForce(statics.state, False)
+        Q_without = statics.forces(q)
+        for name in rims:
+            m.getForceSet().get(name).setAppliesForce(statics.state, True)
+        rim_difference = (r - residual(no_rims, q[:7], model.quadriceps_tone, load)) - (Q - Q_without)[1:7]
+        if len(q) > 7:
+            # at OpenSim's slides the project's own menisci would slide elsewhere: compare the slides
+            shift_here = ox.meniscus_shift(model, q[:7])
+            return q[:7] - ref.q, r, rim_difference, float(np.max(np.abs(q[7:] - shift_here.ravel())))
+    return q[:7] - ref.q, r, rim_difference, 0.0
 
 
 def default_integrate_finite(model, folder):
@@ -115,6 +158,8 @@ def main(argv=None):
     p.add_argument("--load", type=float, nargs="+", default=[0.0, 100.0, -100.0], help="anterior tibia loads, N")
     p.add_argument("--rim-forces", action="store_true", help="only the rim forces, project against OpenSim, at the project's "
                                                               "equilibria (default knee unless --model)")
+    p.add_argument("--static", action="store_true", help="OpenSim's static rest instead of forward simulations, with the force "
+                                                          "balance at it in the project's force map (fast)")
     args = p.parse_args(argv)
     osim = ox.import_opensim()
     osim.Logger.removeFileSink()
@@ -125,6 +170,25 @@ def main(argv=None):
                 print("\n".join(rim_force_table(load_model(path), tmp, args.flexion_deg, args.load)))
         return 0
     models = args.model or [str(ROOT / "models" / "planes_knee.toml"), str(ROOT / "models" / "default_knee.toml")]
+    if args.static:
+        print("| model | flexion deg | Fx N | max rotation diff deg | max translation diff mm | patella diff mm | project residual at "
+              "OpenSim's rest, max N / N.m | of it the rims' law difference, max N / N.m | slide diff mm |")
+        print("|---|---:|---:|---:|---:|---:|---:|---:|---:|")
+        with tempfile.TemporaryDirectory() as tmp:
+            for path in models:
+                model = load_model(path)
+                for flex in args.flexion_deg:
+                    for fx in args.load:
+                        out = static_case(model, tmp, flex, fx)
+                        if out is None:
+                            print(f"| {Path(path).stem} | {flex:g} | {fx:+g} | no static rest found | | | | | |", flush=True)
+                            continue
+                        d, r, rim, slide = out
+                        print(f"| {Path(path).stem} | {flex:g} | {fx:+g} | {np.degrees(np.max(np.abs(d[1:3]))):.1e} | "
+                              f"{1e3 * np.max(np.abs(d[3:6])):.1e} | {1e3 * abs(d[6]):.1e} | {np.max(np.abs(r[2:6])):.1e} / "
+                              f"{np.max(np.abs(r[:2])):.1e} | {np.max(np.abs(rim[2:6])):.1e} / {np.max(np.abs(rim[:2])):.1e} | "
+                              f"{1e3 * slide:.1e} |", flush=True)
+        return 0
     print("| model | flexion deg | Fx N | max rotation diff deg | max translation diff mm | patella diff mm | simulated s | wall s |")
     print("|---|---:|---:|---:|---:|---:|---:|---:|")
     with tempfile.TemporaryDirectory() as tmp:
