@@ -31,7 +31,9 @@ What is written (names as OpenSim-JAM where JAM has one); the model is named aft
   the project's law). Friction and dissipation 0.
 - ``meniscus_medial`` / ``meniscus_lateral`` (models with meniscal rims): the rim's nearest OpenSim equivalent, an
   ``ElasticFoundationForce`` between the femoral faces near the rim and a rim mesh on the tibia (:func:`rim_mesh`,
-  :func:`rim_stiffness`); not the rim law exactly (docs/opensim_export.md gives the measured difference).
+  :func:`rim_stiffness`); not the rim law exactly (docs/opensim_export.md gives the measured difference). A mobile
+  meniscus (kind "mobile") slides on its flexion-coupled seat along the plane (``meniscus_<side>_slide_r``, two
+  coordinates), held by its horn law (``meniscus_<side>_horns``, an ExpressionBasedBushingForce) and damped.
 - ``vastii``: a ``PathActuator`` from the patella's quadriceps point to the femoral point (optimal
   force 1 N, so the control is the force in N), driven by ``vastii_tone``, a ``PrescribedController`` holding the
   model's tone.
