@@ -20,12 +20,14 @@ import numpy as np
 
 from . import contact, extensor
 from .constants import COORDINATES
+from .jit import njit
 from .kinematics import FREE, N_COORD, tibia_rotation
 from .ligaments import bundle_lengths
 from .mechanics import assembly, newton
-from .mechanics.assembly import LIG_LENGTH, LIG_STRAIN, LIG_TENSION, MISC_FORCE, MISC_MOMENT
+from .mechanics.assembly import LIG_LENGTH, LIG_STRAIN, LIG_TENSION, MISC_FORCE, MISC_MOMENT, residual_jacobian
 from .mechanics.data import make_data
 from .mechanics.kinematics import TIBIA
+from .mechanics.newton import CONVERGED, is_converged, weighted_merit
 from .model import pack
 
 ROTATIONAL = np.array([True, True, False, False, False, False])   # over FREE: adduction, internal_rotation
@@ -267,8 +269,9 @@ def _levenberg_marquardt_step(model, q, r, jac, m0, quadriceps_force, load, data
     return None
 
 
-def _newton(model, q, quadriceps_force, load, tol, mtol, max_iter, data):
-    """Damped Newton iteration (compiled, :func:`knee_fmu.mechanics.newton.newton`).
+def _newton(model, q, quadriceps_force, load, tol, mtol, max_iter, data, warm=False):
+    """Damped Newton iteration (compiled, :func:`knee_fmu.mechanics.newton.newton`; ``warm``: its first run
+    :func:`warm_newton`, which reuses the start's Jacobian).
 
     When no step length along the Newton direction reduces the residual (kinks where
     faces enter contact, a near-singular Jacobian), one Levenberg-Marquardt step is
@@ -278,7 +281,8 @@ def _newton(model, q, quadriceps_force, load, tol, mtol, max_iter, data):
     total = 0
     m, load_f, load_m = pack(model), np.asarray(load.force, float), np.asarray(load.moment, float)
     while True:
-        q, r, it, status, lig, con, misc = newton.newton(
+        kernel, warm = warm_newton if warm else newton.newton, False
+        q, r, it, status, lig, con, misc = kernel(
             m, data, np.asarray(q, float), float(quadriceps_force), load_f, load_m, float(tol), float(mtol),
             int(max_iter - total), STEP_LIMIT, MOMENT_WEIGHT)
         rec = (lig, con, misc)
@@ -291,6 +295,54 @@ def _newton(model, q, quadriceps_force, load, tol, mtol, max_iter, data):
             return q, r, total, Status(status), rec
         q = trial
         total += 1
+
+
+#: chord steps of :func:`warm_newton` (the start's Jacobian reused) per solve, and the factor each must reduce the
+#: weighted squared residual by (0.0625: the residual by 4), else the damped Newton takes over with a fresh Jacobian
+MAX_CHORD_STEPS = 3
+CHORD_MERIT_FACTOR = 0.0625
+
+
+@njit
+def warm_newton(m, d, q0, quad_force, load_f, load_m, tol, mtol, max_iter, step_limit, moment_weight):
+    """Newton from a warm start that reuses the start's Jacobian: mechanics.newton.newton's arguments and returns.
+
+    The residual, Jacobian and element records at q0 in one pass (assembly.residual_jacobian): converged there,
+    q0 is the solution (no step). Else the Newton step from q0 (step-limited, accepted as newton's first trial is),
+    then up to MAX_CHORD_STEPS - 1 chord steps with the same Jacobian, each accepted only when it reduces the
+    weighted squared residual by CHORD_MERIT_FACTOR. A warm start is close: the first step leaves a residual a
+    little above the tolerance about one time in four, and one chord step (a residual pass, no Jacobian) takes it
+    below. Whatever this does not settle (a rejected step, a non-finite value, a singular Jacobian) goes on in
+    newton (damped, a fresh Jacobian per step) from the last accepted iterate, its iterations added to these.
+    A converged result is an equilibrium to tol / mtol as newton's is (the residual is evaluated at the result).
+    """
+    r, jac, lig, con, misc = residual_jacobian(m, d, q0, quad_force, load_f, load_m, True)
+    q, it = q0, 0
+    if np.all(np.isfinite(r)) and np.all(np.isfinite(jac)):
+        if is_converged(r, tol, mtol):
+            return q0.copy(), r, 0, CONVERGED, lig, con, misc
+        if abs(np.linalg.det(jac)) >= 1e-300:
+            merit = weighted_merit(r, moment_weight)
+            while it < MAX_CHORD_STEPS and it < max_iter:
+                dx = np.linalg.solve(jac, -r)
+                scale = 1.0
+                for i in range(6):
+                    if abs(dx[i]) * scale > step_limit[i]:
+                        scale = step_limit[i] / abs(dx[i])
+                trial = q.copy()
+                for i in range(6):
+                    trial[1 + i] += scale * dx[i]
+                rt, _, lt, ct, mct = residual_jacobian(m, d, trial, quad_force, load_f, load_m, False)
+                if not np.all(np.isfinite(rt)):
+                    break
+                mt = weighted_merit(rt, moment_weight)
+                if not mt < ((1.0 - 1e-4) * merit if it == 0 else CHORD_MERIT_FACTOR * merit):
+                    break
+                q, r, merit, it = trial, rt, mt, it + 1
+                if is_converged(r, tol, mtol):
+                    return q, r, it, CONVERGED, lt, ct, mct
+    q, r, more, status, lig, con, misc = newton.newton(m, d, q, quad_force, load_f, load_m, tol, mtol, max_iter - it, step_limit, moment_weight)
+    return q, r, it + more, status, lig, con, misc
 
 
 def validate_inputs(model, flexion, quadriceps_force, load):
@@ -321,7 +373,7 @@ def _finite3(vec):
 
 
 def solve_equilibrium(model, flexion, quadriceps_force=None, load=None, warm_start=None,
-                      tolerance=1e-3, moment_tolerance=1e-4, max_iterations=100, data=None) -> EquilibriumResult:
+                      tolerance=1e-3, moment_tolerance=1e-4, max_iterations=100, data=None, reuse_jacobian=False) -> EquilibriumResult:
     """Solve the free coordinates at a prescribed flexion (rad); :func:`solve` with the result object.
 
     Args:
@@ -332,21 +384,28 @@ def solve_equilibrium(model, flexion, quadriceps_force=None, load=None, warm_sta
         tolerance, moment_tolerance: residual limits (N; N.m).
         data: the kernels' data of the solve sequence (a KneeState's own); None: one of the model's for this solve, the
             mobile menisci starting at rest (:func:`solve_data`).
+        reuse_jacobian: start the solve from ``warm_start`` with :func:`warm_newton` (chord steps on the start's
+            Jacobian; what knee_fmu.state's warm step does); the result is an equilibrium to the same tolerances.
     Raises:
         ValueError: a bad input (names the field and allowed range).
         EquilibriumError: no convergence, with the residual and the last iterate.
     """
-    return result_of(model, solve(model, flexion, quadriceps_force, load, warm_start, tolerance, moment_tolerance, max_iterations, data))
+    return result_of(model, solve(model, flexion, quadriceps_force, load, warm_start, tolerance, moment_tolerance, max_iterations, data,
+                                  reuse_jacobian))
 
 
 def solve(model, flexion, quadriceps_force=None, load=None, warm_start=None,
-          tolerance=1e-3, moment_tolerance=1e-4, max_iterations=100, data=None) -> Solution:
-    """As :func:`solve_equilibrium` (same arguments and errors), the solution as the kernel's arrays."""
+          tolerance=1e-3, moment_tolerance=1e-4, max_iterations=100, data=None, reuse_jacobian=False) -> Solution:
+    """As :func:`solve_equilibrium` (same arguments and errors), the solution as the kernel's arrays.
+
+    reuse_jacobian: the solve from ``warm_start`` begins with :func:`warm_newton` (the start's Jacobian reused for
+    chord steps; the co-simulation's warm step, knee_fmu.state), not with the damped Newton."""
     with solve_data(model, data) as d:
-        return _solve(model, flexion, quadriceps_force, load, warm_start, tolerance, moment_tolerance, max_iterations, d)
+        return _solve(model, flexion, quadriceps_force, load, warm_start, tolerance, moment_tolerance, max_iterations, d,
+                      reuse_jacobian and warm_start is not None)
 
 
-def _solve(model, flexion, quadriceps_force, load, warm_start, tolerance, moment_tolerance, max_iterations, data):
+def _solve(model, flexion, quadriceps_force, load, warm_start, tolerance, moment_tolerance, max_iterations, data, warm=False):
     quadriceps_force = model.quadriceps_tone if quadriceps_force is None else float(quadriceps_force)
     load = NO_LOAD if load is None else load
     flexion = float(flexion)
@@ -369,7 +428,7 @@ def _solve(model, flexion, quadriceps_force, load, warm_start, tolerance, moment
         if q0.shape != (N_COORD,) or not np.all(np.isfinite(q0)):
             raise ValueError(f"warm_start = {warm_start!r}: must be 7 finite coordinates")
     q0[0] = flexion
-    q, r, it, status, rec = _newton(model, q0, quadriceps_force, load, tolerance, moment_tolerance, max_iterations, data)
+    q, r, it, status, rec = _newton(model, q0, quadriceps_force, load, tolerance, moment_tolerance, max_iterations, data, warm)
     total_it = it
     if status != Status.CONVERGED:
         # load continuation from the start point: ramp load and vastii force in steps

@@ -58,6 +58,7 @@ from .equilibrium import (
     solve,
     solve_equilibrium,  # noqa: F401  (the API solve, re-exported for callers of this module)
     validate_inputs,
+    warm_newton,
 )
 from .errors import InputError
 from .jit import njit
@@ -489,15 +490,17 @@ class KneeState:
         return self._data[1]
 
     # ------------------------------------------------------------------ solving
-    def _solve(self, model, inputs: KneeInputs, warm_start):
+    def _solve(self, model, inputs: KneeInputs, warm_start, reuse_jacobian=False):
         return solve(model, inputs.flexion, quadriceps_force=inputs.quadriceps_force, load=inputs.load,
                      warm_start=warm_start, tolerance=self.tolerance,
-                     moment_tolerance=self.moment_tolerance, max_iterations=self.max_iterations, data=self.data(model))
+                     moment_tolerance=self.moment_tolerance, max_iterations=self.max_iterations, data=self.data(model),
+                     reuse_jacobian=reuse_jacobian)
 
-    def _accepted(self, model, inputs, warm_start, label):
-        """The result if the solve converges onto a plausible equilibrium, else None (reason in attempts)."""
+    def _accepted(self, model, inputs, warm_start, label, reuse_jacobian=False):
+        """The result if the solve converges onto a plausible equilibrium, else None (reason in attempts);
+        reuse_jacobian: the solve starts with equilibrium.warm_newton (the warm start's, as :func:`warm_step`)."""
         try:
-            res = self._solve(model, inputs, warm_start)
+            res = self._solve(model, inputs, warm_start, reuse_jacobian)
         except EquilibriumError as exc:
             self.attempts.append(f"{label}: {exc}")
             return None
@@ -552,7 +555,7 @@ class KneeState:
             last_inputs = self.inputs
             if abs(inputs.flexion - last_inputs.flexion) <= self.flexion_substep:
                 start = self.predicted_start(dt)
-                res, path, warm_tried = self._accepted(model, inputs, start, "warm start"), "warm", True
+                res, path, warm_tried = self._accepted(model, inputs, start, "warm start", True), "warm", True
                 if res is None and h[H_HAS_QB] and self.last_dt > 0.0 and dt > 0.0:
                     res, path = self._accepted(model, inputs, self.q, "last solution"), "warm"
             if res is None:
@@ -752,7 +755,7 @@ def warm_step(dt, m, d, h, u, c, out, dest, pt):
     # contiguous copies: the same kernel specializations as the Python callers use
     load_f, load_m, step_limit = u[U_LOAD:U_LOAD + 3].copy(), u[U_LOAD + 3:U_LOAD + 6].copy(), c[C_STEP_LIMIT:C_STEP_LIMIT + 6].copy()
     shift = h[H_MEN:H_MEN + 4].copy()      # the menisci as they were: a declined step changes nothing
-    q, r, it, status, lig, con, misc = _newton_kernel.newton(
+    q, r, it, status, lig, con, misc = warm_newton(
         m, d, q0, quad, load_f, load_m, c[C_TOL], c[C_MTOL], int(c[C_MAXIT]), step_limit, c[C_MOMENT_WEIGHT])
     if status != _newton_kernel.CONVERGED or not plausible(q, lig, con, c):
         h[H_MEN:H_MEN + 4] = shift

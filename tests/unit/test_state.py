@@ -61,7 +61,7 @@ def test_small_step_uses_the_linear_predictor(model):
     q1, q0 = state.q.copy(), state.q_before.copy()
     res = state.step(model, (22 * DEG, 100.0), 1e-3)
     assert state.last_path == "warm"
-    expected = solve_equilibrium(model, 22 * DEG, quadriceps_force=100.0, warm_start=q1 + (q1 - q0))
+    expected = solve_equilibrium(model, 22 * DEG, quadriceps_force=100.0, warm_start=q1 + (q1 - q0), reuse_jacobian=True)
     assert np.array_equal(res.q, expected.q)
     assert np.array_equal(state.q_before, q1)
 
