@@ -140,3 +140,38 @@ def test_reset_and_internal_error_disarm_the_compiled_path():
     d.s.reset()
     assert d.s._fast is None and d.s._failure is None
     assert np.all(np.isfinite(d.s._rv))
+
+
+def test_stepped_outputs_are_the_equilibria_of_cold_solves():
+    """Every accepted compiled step (warm start, chord steps on its Jacobian) is the model's equilibrium at its inputs:
+    the residual at the output coordinates under solver.tolerance, and the branch and outputs of a cold solve there."""
+    from knee_fmu import TibiaLoad, solve_equilibrium
+    from knee_fmu.equilibrium import residual
+    from knee_fmu.outputs import fmu_outputs
+
+    d = Driver(fast=True)
+    s = d.s
+    tol = s._params["solver.tolerance"]
+    coords = ("tibia.adduction", "tibia.internal_rotation", "tibia.anterior", "tibia.superior", "tibia.lateral", "patella.position")
+    compared = 0
+    for k in range(1, 41):
+        u = gait_inputs(k)
+        assert d.step(u)
+        if k % 4:
+            continue
+        out = dict(zip(OUTPUTS, s.get_real(d.outs)))
+        flexion, quad, load = u[6], max(u[7], s._model.quadriceps_tone), TibiaLoad(tuple(u[8:11]), tuple(u[11:14]))
+        q = np.array([flexion] + [out[n] for n in coords])
+        r = residual(s._model, q, quad, load)
+        assert np.all(np.abs(r[2:]) <= tol) and np.all(np.abs(r[:2]) <= s._state.moment_tolerance)
+        assert out[RESIDUAL] <= tol
+        cold = solve_equilibrium(s._model, flexion, quadriceps_force=u[7], load=load)
+        assert np.max(np.abs(cold.q - q)) < 1e-6, "not the cold solve's branch"
+        ref = fmu_outputs(s._model, cold, femur_position=u[0:3], femur_rotation_zxy=u[3:6])
+        for name in OUTPUTS:       # two equilibria to the tolerance: forces (N) and moments (N.m) within 10 tol, the rest 1e-5 relative
+            bound = 10 * tol if name.endswith(("force", "moment", "force.x", "force.y", "force.z", "moment.x", "moment.y", "moment.z")) \
+                else 1e-5 * max(1.0, abs(ref[name]))
+            if name != RESIDUAL:
+                assert abs(out[name] - ref[name]) <= bound, (name, out[name], ref[name])
+        compared += 1
+    assert compared == 10 and d.python_steps <= 1

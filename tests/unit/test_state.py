@@ -186,7 +186,7 @@ def test_uniform_steps_use_the_quadratic_predictor(model):
     # a different step size falls back to the linear predictor over the last two
     assert np.allclose(state.predicted_start(2e-3), q2 + 2.0 * (q2 - q1), rtol=0, atol=1e-15)
     res = state.step(model, (23 * DEG, 100.0), 1e-3)
-    expected = solve_equilibrium(model, 23 * DEG, quadriceps_force=100.0, warm_start=3.0 * (q2 - q1) + q0)
+    expected = solve_equilibrium(model, 23 * DEG, quadriceps_force=100.0, warm_start=3.0 * (q2 - q1) + q0, reuse_jacobian=True)
     assert state.last_path == "warm" and np.array_equal(res.q, expected.q)
     assert np.array_equal(state.q_before2, q1)
     copy = KneeState.from_dict(json.loads(json.dumps(state.to_dict())))
@@ -195,6 +195,39 @@ def test_uniform_steps_use_the_quadratic_predictor(model):
     with pytest.raises(InputError, match="predictor"):
         KneeState(predictor="cubic")
     assert linear.predictor == "linear"
+
+
+def test_warm_newton_reaches_the_damped_newtons_equilibrium(model):
+    """equilibrium.warm_newton (chord steps on the start's Jacobian) from the warm starts of a stepped sweep and from a
+    far start (chord steps rejected, the damped Newton takes over): converged, the residual at the result under the
+    tolerances, the same equilibrium as mechanics.newton from the same start."""
+    from knee_fmu.equilibrium import MOMENT_WEIGHT, STEP_LIMIT, residual, warm_newton
+    from knee_fmu.mechanics.data import make_data
+    from knee_fmu.mechanics.newton import newton
+
+    m, zero = pack(model), np.zeros(3)
+    state, starts = KneeState(), []
+    for k in range(12):
+        flexion, quad, dt = (20.0 + 0.4 * k) * DEG, 100.0 + 10.0 * k, 0.0 if k == 0 else 1e-3
+        start = state.predicted_start(dt)
+        state.step_solution(model, (flexion, quad), dt)
+        if start is not None:
+            start[0] = flexion
+            starts.append((start, quad))
+    far = state.q.copy()
+    far[1:] += (0.03, -0.05, 0.001, -0.0015, 0.001, 0.003)
+    starts.append((far, 60.0))
+    chord = 0
+    for start, quad in starts:
+        q, r, it, status, *_ = warm_newton(m, make_data(m), start, quad, zero, zero, 1e-3, 1e-4, 100, STEP_LIMIT, MOMENT_WEIGHT)
+        qn, _, itn, statusn, *_ = newton(m, make_data(m), start, quad, zero, zero, 1e-3, 1e-4, 100, STEP_LIMIT, MOMENT_WEIGHT)
+        assert status == statusn == 0
+        again = residual(model, q, quad)
+        assert np.array_equal(again, r)
+        assert np.all(np.abs(r[2:]) <= 1e-3) and np.all(np.abs(r[:2]) <= 1e-4)
+        assert np.max(np.abs(q - qn)) < 2e-6
+        chord += it > 1 and not np.array_equal(q, qn)
+    assert chord >= 1      # some steps took a chord step (else this compares newton with itself)
 
 
 # ---------------------------------------------------------------------- the compiled warm step (the FMU's path)
