@@ -12,6 +12,7 @@ that submodule; an import of ``pkg`` counts as one of ``pkg/__init__``. Nothing 
 from __future__ import annotations
 
 import ast
+import functools
 import subprocess
 import sys
 from pathlib import Path
@@ -97,7 +98,9 @@ def imports_of(module: str, path: Path, modules) -> tuple[set, set]:
     return inner, outer
 
 
+@functools.lru_cache(maxsize=None)
 def import_graph():
+    """(graph, foreign imports) of the package, read once per session (the tests only read it)."""
     modules = module_files()
     graph, foreign = {}, {}
     for name, path in modules.items():

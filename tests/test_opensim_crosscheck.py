@@ -265,6 +265,7 @@ def test_vastii_line_is_the_models(osim, exported, model, solutions):
         assert quad.getLength(state) == pytest.approx(np.linalg.norm(model.quad_femur_point - p), rel=1e-12)
 
 
+@pytest.mark.integration   # end to end: the export command
 def test_cli_export_osim(osim, tmp_path, capsys):
     from knee_fmu.cli.main import main
 

@@ -281,6 +281,7 @@ def _events(trial):
     return json.loads((JW / f"{trial}_events.json").read_text())
 
 
+@pytest.mark.integration   # reads and fits the large reference trials of ../shared
 @needs_jw
 @pytest.mark.parametrize("trial", JW_TRIALS)
 def test_jw_trials_cycle_mass_and_sign(trial):
@@ -302,6 +303,7 @@ def test_jw_trials_cycle_mass_and_sign(trial):
     assert tr["right_heel_strikes_s"][0] == pytest.approx(next(h for h in ev["right_heel_strikes"] if h > 0.05), abs=0.005)
 
 
+@pytest.mark.integration   # reads and fits the large reference trials of ../shared
 @needs_jw
 def test_jw_treadmill_has_many_cycles():
     ev = _events("ngait_tm_fast1")

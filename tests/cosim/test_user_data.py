@@ -1,6 +1,7 @@
 """The user's own OpenSim trial through gait_cycle.py: refusals before any stepping, the data's own cycle,
 failed runs without result numbers, and FMU log messages attributed to the FMU that sent them."""
 
+import functools
 import importlib.util
 import json
 import os
@@ -25,7 +26,9 @@ REF_GRF = SHARED / "reference" / "overground_17_grf.mot"
 needs_reference = pytest.mark.skipif(not REF_IK.is_file(), reason=f"reference trial absent ({REF_IK}; ../shared missing)")
 
 
+@functools.lru_cache(maxsize=None)
 def gait_cycle_module():
+    """cosim_examples/gait_cycle.py as a module, executed once per session (its main() keeps no state between calls)."""
     spec = importlib.util.spec_from_file_location("gait_cycle", ROOT / "cosim_examples" / "gait_cycle.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
@@ -156,6 +159,7 @@ def test_out_holding_a_run_is_refused_without_overwrite(tmp_path, capsys):
     assert (other / "notes.txt").read_text() == "mine" and (out / "results.csv").read_text() == "time\n0\n"
 
 
+@pytest.mark.integration   # runs gait_cycle.py as a program
 def test_refusal_exit_code_without_traceback(tmp_path):
     proc = subprocess.run([sys.executable, str(ROOT / "cosim_examples" / "gait_cycle.py"), "--out", str(tmp_path / "o"),
                            "--fmu-dir", str(tmp_path), "--kinematics", str(tmp_path / "ik.mot"),

@@ -143,6 +143,7 @@ def test_builds_use_the_shipped_library_without_a_toolchain(tmp_path, monkeypatc
     assert not (tmp_path / "empty_cache").exists()   # nothing compiled, nothing downloaded
 
 
+@pytest.mark.integration   # runs pip (offline) for the sdist
 @linux_x86_64
 def test_build_wrapper_without_the_sdist_says_it_needs_it(tmp_path, monkeypatch):
     """--build-wrapper with no cached sdist and no reachable package index: a clear error naming the sdist."""

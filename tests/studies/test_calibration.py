@@ -48,6 +48,7 @@ def test_calibrated_model_text(model):
         calibrated_model_text(text, {"XYZ": 0.03}, {})
 
 
+@pytest.mark.integration   # a calibration: an optimizer over many batteries
 def test_calibration_improves_a_perturbed_model(model, tmp_path):
     # a stiffer ACL: both bundles 3% strain tighter than the file says
     var = Variables(model, BUNDLES)
@@ -79,6 +80,7 @@ def test_rows_outside_score():
     assert rows_outside_score(rows) == pytest.approx(1.05 + 2.0)
 
 
+@pytest.mark.integration   # a calibration: an optimizer over many batteries
 def test_evolution_method_keeps_bounds_and_does_not_get_worse(model, tmp_path):
     var = Variables(model, BUNDLES)
     slack, _ = var.overrides(var.strain_nominal + 0.03)
