@@ -223,6 +223,7 @@ def test_sobol_indices_inside_their_confidence_warn():
     assert "base N 64: 2 of 2 reported top indices" in w and "--base-n" in w and "top parameter of 2 of 2 outcomes" in w
 
 
+@pytest.mark.integration   # a Monte Carlo study run through the command
 def test_tiny_monte_carlo_prints_its_warning(model, tmp_path, capsys):
     params = "aACL.slack_length,pACL.slack_length,LCL.slack_length"
     argv = ["sensitivity", "mc", "--n", "3", "--parameters", params, "--outcomes", "anterior_100N@0",

@@ -396,8 +396,8 @@ def default_calibrated_path():
 
 
 # Longer than 80 lines: the study's steps in the order a reader checks them (options, nominal battery, the fit on the
-# study's runner, the written file reloaded and its battery, the verdict, calibration.json); the work is in Objective,
-# Variables, before_after, worse_than_start and write_calibration_report.
+# study's runner, the written file reloaded and its battery, the verdict, calibration.json, whose fields are listed here
+# once); the work is in _optimize, Objective, Variables, before_after, worse_than_start and write_calibration_report.
 def run_calibration(model=None, out="calibration_out", model_out=None, bundles=None, fit_stiffness=False, bounds="table1",
                     pull=PULL_WEIGHT, max_nfev=25, margin=0.0, plan: ExecutionPlan | None = None, progress=True, runner: Runner | None = None,
                     method="least_squares", maxiter=20, popsize=8, seed=1, row_weights=None, constraints=True, fit_tone=False,
@@ -435,23 +435,11 @@ def run_calibration(model=None, out="calibration_out", model_out=None, bundles=N
             temporary folder that replaces ``--out`` on success).
     Writes ``OUT/calibration.json``, ``OUT/calibration_report.md`` and the model file.
     """
-    from scipy.optimize import differential_evolution, least_squares
-
     from ..model.loader import load_model
     from ..solve.protocols import run_battery
 
     t0 = time.perf_counter()
-    if isinstance(max_nfev, bool) or int(max_nfev) != max_nfev or max_nfev < 1:
-        raise StudyError(f"--max-nfev = {max_nfev!r}: must be an integer >= 1")
-    if not (pull >= 0):
-        raise StudyError(f"--pull = {pull!r}: must be >= 0")
-    if not (0.0 <= margin < 0.5):
-        raise StudyError(f"--margin = {margin!r}: must be in [0, 0.5)")
-    if method not in ("least_squares", "evolution"):
-        raise StudyError(f"--method = {method!r}: must be 'least_squares' or 'evolution'")
-    for label, value in (("--maxiter", maxiter), ("--popsize", popsize)):
-        if isinstance(value, bool) or int(value) != value or value < 1:
-            raise StudyError(f"{label} = {value!r}: must be an integer >= 1")
+    _check_options(max_nfev, pull, margin, method, maxiter, popsize)
     model = load_model() if model is None else model
     if bundles is None:
         bundles = list(model.reference_strain) or [b for b in model.ligament_names if b not in PATELLAR_TENDON]
@@ -481,32 +469,7 @@ def run_calibration(model=None, out="calibration_out", model_out=None, bundles=N
             cost_of = obj.cost
             cost_nominal = 0.5 * float(np.sum(obj.residuals_of(x_nominal, before.rows, checks_before if constraints else None) ** 2))
         cost_start = cost_of(x0)
-        total = int(maxiter + 1) * int(popsize) * len(x0) if method == "evolution" else max_nfev
-        bar = _bar(total, progress)
-
-        def fun(x):
-            f = obj(x)
-            bar.update(1)
-            bar.set_postfix(cost=f"{0.5 * f @ f:.4g}", batteries=obj.batteries, refresh=False)
-            return f
-
-        def parallel_map(func, points):
-            # differential_evolution hands over a whole generation: run its batteries in parallel
-            points = [np.asarray(p, float) for p in points]
-            obj._rows(points)
-            bar.update(len(points))
-            return [func(p) for p in points]
-
-        try:
-            if method == "evolution":
-                res = differential_evolution(cost_of, list(zip(var.lower, var.upper)), x0=x0, popsize=int(popsize),
-                                             maxiter=int(maxiter), seed=seed, workers=parallel_map, updating="deferred",
-                                             polish=False, tol=0.0)
-            else:
-                res = least_squares(fun, x0, jac=obj.jac, bounds=(var.lower, var.upper), method="trf", x_scale=var.scale,
-                                    max_nfev=int(max_nfev), xtol=1e-6, ftol=1e-6, gtol=1e-8)
-        finally:
-            bar.close()
+        res = _optimize(obj, var, x0, cost_of, method, max_nfev, maxiter, popsize, seed, progress)
         x_fit = np.clip(res.x, var.lower, var.upper)
         cost_fit = cost_of(x_fit)
         if cost_fit > cost_start:           # both optimizers keep the best point; guard anyway
@@ -517,64 +480,24 @@ def run_calibration(model=None, out="calibration_out", model_out=None, bundles=N
     slack, stiff = var.overrides(x_fit)
     rows_before = sum(r["inside"] for r in before.rows)
     # the written file is what counts: reload it and run its battery
-    objective = _objective_text(pull, margin, method, row_weights, constraints)
-    if constraints and loaded_rotation_limit is not None:
-        objective += f"; constraint: loaded internal-rotation span (loaded_rotation_check) <= {loaded_rotation_limit:g} deg"
-    if constraints and gait_rotation_limit is not None:
-        objective += (f"; constraint: gait-load internal-rotation span (gait_rotation_check) <= {gait_rotation_limit:g} deg, "
-                      f"violation {GAIT_PROXY_WEIGHT:g} per deg")
-    optimizer = (f"scipy.optimize.differential_evolution, popsize {popsize}, {maxiter} generations, seed {seed}, "
-                 "deferred updating, no polish" if method == "evolution" else
-                 "scipy.optimize.least_squares, method trf, bounded; forward-difference Jacobian")
+    objective, optimizer = _describe(pull, margin, method, row_weights, constraints, loaded_rotation_limit, gait_rotation_limit,
+                                     popsize, maxiter, seed)
     provisional = {"objective": objective, "cost_nominal": cost_nominal, "cost_start": cost_start,
                    "cost_fit": cost_fit, "rows_inside_before": int(rows_before), "optimizer": res.message,
                    "optimizer_name": optimizer, "nfev": int(res.nfev), "njev": int(getattr(res, "njev", 0) or 0),
                    "batteries": obj.batteries}
     text = calibrated_model_text(Path(model.source).read_text(), slack, stiff,
                                  _provenance(model, var, x_nominal, x0, x_fit, provisional, bounds), tone=var.tone(x_fit))
-    model_out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = model_out.with_suffix(".toml.tmp")
-    tmp.write_text(text)
-    calibrated = load_model(tmp)
-    for b, v in slack.items():
-        got = calibrated.ligament_slack_length[calibrated.ligament_index(b)]
-        if abs(got - v) > 1e-9:
-            raise RuntimeError(f"calibrated file gives {b} slack length {got} instead of {v}")
-    after = run_battery(calibrated)
-    checks_after = constraint_checks(calibrated, after)
+    tmp, calibrated, after, checks_after = _write_and_rerun(text, model_out, slack)
     rows_after = sum(r["inside"] for r in after.rows)
     failed = [c["name"] for c in checks_after if not c["passed"]]
-    verdict = "all hold" if not failed else "FAILED: " + "; ".join(failed) + " (do not adopt)"
-    text = text.replace("# rows inside after: (pending)", f"# rows inside after: {rows_after} of {len(after.rows)}\n"
-                        f"# physiological constraints after: {verdict}")
-    tmp.write_text(text)
     gait_after = gait_rotation_check(calibrated, gait_rotation_limit) if gait_rotation_limit is not None else None
     summary = before_after(model, before, checks_before, gait_before, calibrated, after, checks_after, gait_after)
     worse = worse_than_start(summary)
-    warnings = []
     shown = str(model_out_shown if model_out_shown is not None else model_out)
-    if worse and not accept_worse:
-        rejected = out / "rejected_calibrated_knee.toml"
-        out.mkdir(parents=True, exist_ok=True)
-        tmp.replace(rejected)
-        warnings.append(f"the calibrated model is worse than the start model ({'; '.join(worse)}); the start model is kept: "
-                        f"{shown} was not written (the fit is in {rejected.name} for inspection; --accept-worse writes it)")
-    else:
-        tmp.replace(model_out)
-        if worse:
-            warnings.append(f"the calibrated model is worse than the start model ({'; '.join(worse)}); written anyway "
-                            f"(--accept-worse) to {shown}")
+    warnings = _keep_or_reject(tmp, model_out, out, worse, accept_worse, shown)
     wall = time.perf_counter() - t0
-    fitted = {}
-    for k, name in enumerate(var.names):
-        b, kind = name.split(".")
-        entry = {"nominal": float(x_nominal[k]), "start": float(x0[k]), "fitted": float(x_fit[k]),
-                 "lower": float(var.lower[k]), "upper": float(var.upper[k]), "bounds_from": var.bound_source[name],
-                 "at_bound": bool(np.isclose(x_fit[k], var.lower[k]) or np.isclose(x_fit[k], var.upper[k]))}
-        if kind == "reference_strain":
-            i = model.ligament_index(b)
-            entry.update(slack_length_nominal=float(model.ligament_slack_length[i]), slack_length_fitted=slack[b])
-        fitted[name] = entry
+    fitted = _fitted_entries(model, var, x_nominal, x0, x_fit, slack)
     doc = {"rows_inside_before": int(rows_before), "rows_inside_after": int(rows_after), "rows_total": len(before.rows),
            "fitted": fitted, "slack_length": slack, "stiffness": stiff,
            "objective": objective, "method": method, "cost_nominal": cost_nominal, "cost_start": cost_start, "cost_fitted": cost_fit,
@@ -599,6 +522,122 @@ def run_calibration(model=None, out="calibration_out", model_out=None, bundles=N
     (out / "calibration.json").write_text(json.dumps(doc, indent=1))
     write_calibration_report(doc, out)
     return doc
+
+
+def _check_options(max_nfev, pull, margin, method, maxiter, popsize):
+    """StudyError naming the option and its allowed values, before any battery runs."""
+    if isinstance(max_nfev, bool) or int(max_nfev) != max_nfev or max_nfev < 1:
+        raise StudyError(f"--max-nfev = {max_nfev!r}: must be an integer >= 1")
+    if not (pull >= 0):
+        raise StudyError(f"--pull = {pull!r}: must be >= 0")
+    if not (0.0 <= margin < 0.5):
+        raise StudyError(f"--margin = {margin!r}: must be in [0, 0.5)")
+    if method not in ("least_squares", "evolution"):
+        raise StudyError(f"--method = {method!r}: must be 'least_squares' or 'evolution'")
+    for label, value in (("--maxiter", maxiter), ("--popsize", popsize)):
+        if isinstance(value, bool) or int(value) != value or value < 1:
+            raise StudyError(f"{label} = {value!r}: must be an integer >= 1")
+
+
+def _optimize(obj, var, x0, cost_of, method, max_nfev, maxiter, popsize, seed, progress):
+    """scipy's result of the fit from x0: differential_evolution on ``cost_of`` (each generation's batteries in parallel
+    on the objective's runner) or bounded least_squares on the objective's residuals."""
+    from scipy.optimize import differential_evolution, least_squares
+
+    total = int(maxiter + 1) * int(popsize) * len(x0) if method == "evolution" else max_nfev
+    bar = _bar(total, progress)
+
+    def fun(x):
+        f = obj(x)
+        bar.update(1)
+        bar.set_postfix(cost=f"{0.5 * f @ f:.4g}", batteries=obj.batteries, refresh=False)
+        return f
+
+    def parallel_map(func, points):
+        # differential_evolution hands over a whole generation: run its batteries in parallel
+        points = [np.asarray(p, float) for p in points]
+        obj._rows(points)
+        bar.update(len(points))
+        return [func(p) for p in points]
+
+    try:
+        if method == "evolution":
+            return differential_evolution(cost_of, list(zip(var.lower, var.upper)), x0=x0, popsize=int(popsize),
+                                          maxiter=int(maxiter), seed=seed, workers=parallel_map, updating="deferred",
+                                          polish=False, tol=0.0)
+        return least_squares(fun, x0, jac=obj.jac, bounds=(var.lower, var.upper), method="trf", x_scale=var.scale,
+                             max_nfev=int(max_nfev), xtol=1e-6, ftol=1e-6, gtol=1e-8)
+    finally:
+        bar.close()
+
+
+def _describe(pull, margin, method, row_weights, constraints, loaded_rotation_limit, gait_rotation_limit, popsize, maxiter, seed):
+    """(the objective, the optimizer) in words, for the calibrated file's provenance and calibration.json."""
+    objective = _objective_text(pull, margin, method, row_weights, constraints)
+    if constraints and loaded_rotation_limit is not None:
+        objective += f"; constraint: loaded internal-rotation span (loaded_rotation_check) <= {loaded_rotation_limit:g} deg"
+    if constraints and gait_rotation_limit is not None:
+        objective += (f"; constraint: gait-load internal-rotation span (gait_rotation_check) <= {gait_rotation_limit:g} deg, "
+                      f"violation {GAIT_PROXY_WEIGHT:g} per deg")
+    optimizer = (f"scipy.optimize.differential_evolution, popsize {popsize}, {maxiter} generations, seed {seed}, "
+                 "deferred updating, no polish" if method == "evolution" else
+                 "scipy.optimize.least_squares, method trf, bounded; forward-difference Jacobian")
+    return objective, optimizer
+
+
+def _write_and_rerun(text, model_out, slack):
+    """Write the calibrated file beside ``model_out`` (``.toml.tmp``), reload it, check its slack lengths, run its battery
+    and note the rows inside and the constraints' verdict in its header; (tmp path, model, battery, constraint checks)."""
+    from ..model.loader import load_model
+    from ..solve.protocols import run_battery
+
+    model_out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = model_out.with_suffix(".toml.tmp")
+    tmp.write_text(text)
+    calibrated = load_model(tmp)
+    for b, v in slack.items():
+        got = calibrated.ligament_slack_length[calibrated.ligament_index(b)]
+        if abs(got - v) > 1e-9:
+            raise RuntimeError(f"calibrated file gives {b} slack length {got} instead of {v}")
+    after = run_battery(calibrated)
+    checks_after = constraint_checks(calibrated, after)
+    rows_after = sum(r["inside"] for r in after.rows)
+    failed = [c["name"] for c in checks_after if not c["passed"]]
+    verdict = "all hold" if not failed else "FAILED: " + "; ".join(failed) + " (do not adopt)"
+    tmp.write_text(text.replace("# rows inside after: (pending)", f"# rows inside after: {rows_after} of {len(after.rows)}\n"
+                                f"# physiological constraints after: {verdict}"))
+    return tmp, calibrated, after, checks_after
+
+
+def _keep_or_reject(tmp, model_out, out, worse, accept_worse, shown) -> list:
+    """Move the written fit (``tmp``) to ``model_out``, or, when it is worse than the start model and ``accept_worse`` is
+    not given, to ``OUT/rejected_calibrated_knee.toml``; returns the warnings."""
+    if worse and not accept_worse:
+        rejected = out / "rejected_calibrated_knee.toml"
+        out.mkdir(parents=True, exist_ok=True)
+        tmp.replace(rejected)
+        return [f"the calibrated model is worse than the start model ({'; '.join(worse)}); the start model is kept: "
+                f"{shown} was not written (the fit is in {rejected.name} for inspection; --accept-worse writes it)"]
+    tmp.replace(model_out)
+    if worse:
+        return [f"the calibrated model is worse than the start model ({'; '.join(worse)}); written anyway "
+                f"(--accept-worse) to {shown}"]
+    return []
+
+
+def _fitted_entries(model, var, x_nominal, x0, x_fit, slack) -> dict:
+    """calibration.json's ``fitted``: each variable's nominal, start and fitted value, bounds and whether it ends at one."""
+    fitted = {}
+    for k, name in enumerate(var.names):
+        b, kind = name.split(".")
+        entry = {"nominal": float(x_nominal[k]), "start": float(x0[k]), "fitted": float(x_fit[k]),
+                 "lower": float(var.lower[k]), "upper": float(var.upper[k]), "bounds_from": var.bound_source[name],
+                 "at_bound": bool(np.isclose(x_fit[k], var.lower[k]) or np.isclose(x_fit[k], var.upper[k]))}
+        if kind == "reference_strain":
+            i = model.ligament_index(b)
+            entry.update(slack_length_nominal=float(model.ligament_slack_length[i]), slack_length_fitted=slack[b])
+        fitted[name] = entry
+    return fitted
 
 
 def before_after(model, before, checks_before, gait_before, calibrated, after, checks_after, gait_after) -> list:

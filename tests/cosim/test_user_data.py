@@ -117,9 +117,15 @@ def _walk_cases(tmp_path):
     }
 
 
+@pytest.fixture(scope="session")
+def bad_user_files(tmp_path_factory):
+    """Every refused case's arguments, its files written once per session (the cases only read them)."""
+    return {**_cases(tmp_path_factory.mktemp("cases")), **_walk_cases(tmp_path_factory.mktemp("walk_cases"))}
+
+
 @pytest.mark.parametrize("case", CASES + WALK_CASES)
-def test_bad_user_files_refused_before_any_fmu_runs(tmp_path, capsys, case):
-    args, name, words = (_cases(tmp_path) if case in CASES else _walk_cases(tmp_path))[case]
+def test_bad_user_files_refused_before_any_fmu_runs(tmp_path, capsys, case, bad_user_files):
+    args, name, words = bad_user_files[case]
     if "--kinematics" in args and "--height" not in args:
         args = [*args, "--height", "1.76"]
     fmu_dir = tmp_path / "no_fmus"          # empty: a run (or a build) would put files here

@@ -128,6 +128,7 @@ def test_records_are_consistent_with_the_residual(model):
     assert res.contact["medial"].force + res.contact["lateral"].force == pytest.approx(con[:, CON_FORCE].sum(), rel=1e-12)
 
 
+@pytest.mark.integration   # runs a program (a fresh process without numba's JIT)
 def test_pure_python_run_equals_the_compiled_one(tmp_path):
     """NUMBA_DISABLE_JIT=1 runs the same source as plain Python: same residual and Jacobian (the default model,
     meniscal rims included)."""

@@ -192,6 +192,7 @@ def test_culling_over_a_random_walk_of_small_moves(model, surface_model, which):
     assert np.all(scans >= 2) and np.all(scans < 100)
 
 
+@pytest.mark.integration   # 60 steps, each checked against a full scan of every face in Python (the oracle): a walk, not a unit
 def test_surface_walk_uses_the_fine_keys(surface_model):
     """Slow small moves (a co-simulation's): the height field's fine candidates with their keys are used, and the
     faces found still equal a scan of every face's depth."""
