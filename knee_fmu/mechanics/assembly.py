@@ -27,7 +27,8 @@ from ..jit import njit
 from .contact import contact_energy, plane_contact, plane_faces_moments, surface_contact, surface_faces_data
 from .extensor import vastii, vastii_energy
 from .kinematics import PATELLA, TIBIA, patella_pose, patella_velocity, point_motion, tibia_pose
-from .ligaments import blankevoort_force, bundle_energy, bundle_path, bundle_stiffness
+from .ligaments import blankevoort_force, bundle_path, bundle_stiffness, bundles_energy
+from .ligaments import bundle_lengths as lengths_at
 from .loads import tibia_load
 from .meniscus import N_MEN_REC, REC_AREA, REC_COP_X, REC_FACES, REC_FORCE, REC_PEAK, meniscus_contact, meniscus_energy
 from .records import (  # noqa: F401  (the record columns, re-exported for the API modules)
@@ -127,9 +128,13 @@ def ligament_forces(m, R, p, e1, e2, pole, dpole, ddpole, w, dw, ct, st, want, a
     Kb = np.zeros((6, 6))
     for b in range(m.lig_k.shape[0]):
         ob, ib = m.lig_ob[b], m.lig_ib[b]
-        x1, x2, length, wraps, u1, u2 = bundle_path(m, b, R, p, pole, ct, st)
-        strain = length / m.lig_l0[b] - 1.0
-        tension = blankevoort_force(strain, m.lig_k[b], m.lig_et[b])
+        w = m.lig_wrap[b]
+        geometry = (ob, (m.lig_o[b, 0], m.lig_o[b, 1], m.lig_o[b, 2]), ib, (m.lig_i[b, 0], m.lig_i[b, 1], m.lig_i[b, 2]), w >= 0,
+                    (m.wrap_c[w, 0], m.wrap_c[w, 1], m.wrap_c[w, 2]) if w >= 0 else (0.0, 0.0, 0.0), m.wrap_r[w] if w >= 0 else 1.0)
+        law = (m.lig_l0[b], m.lig_k[b], m.lig_et[b])
+        x1, x2, length, wraps, u1, u2 = bundle_path(geometry, R, p, pole, ct, st)
+        strain = length / law[0] - 1.0
+        tension = blankevoort_force(strain, law[1], law[2])
         if record:
             # per bundle: length, strain, tension and the generalized-force arms per newton (tibia end: flexion,
             # E[:, 0] . ((x - p) x u) = -((x - p) x u)_z; patella end: u . dx/ds)
@@ -151,7 +156,7 @@ def ligament_forces(m, R, p, e1, e2, pole, dpole, ddpole, w, dw, ct, st, want, a
         f2 = (tension * u2[0], tension * u2[1], tension * u2[2])
         if want:
             # d f_e = K_e1 dx1 + K_e2 dx2
-            bundle_stiffness(m, b, x1, x2, length, wraps, u1, u2, tension, Kb)
+            bundle_stiffness(geometry, law, x1, x2, length, wraps, u1, u2, tension, Kb)
             for i in range(3):
                 for j in range(6):
                     a1, a2 = 0.0, 0.0
@@ -232,8 +237,7 @@ def bundle_lengths(m, qs):
     for r in range(qs.shape[0]):
         R, p = tibia_pose(qs[r], m.knee_centre)[:2]
         pole, _, _, _, _, ct, st = patella_pose(m, qs[r, 6])
-        for b in range(m.lig_k.shape[0]):
-            out[r, b] = bundle_path(m, b, R, p, pole, ct, st)[2]
+        lengths_at(m, R, p, pole, ct, st, out[r])
     return out
 
 
@@ -244,8 +248,6 @@ def potential_energy(m, d, q, quad_force):
     external load, fixed in the tibia frame, has no potential)."""
     R, p = tibia_pose(q, m.knee_centre)[:2]
     pole, _, _, _, _, ct, st = patella_pose(m, q[6])
-    v_lig = 0.0
-    for b in range(m.lig_k.shape[0]):
-        v_lig += bundle_energy(bundle_path(m, b, R, p, pole, ct, st)[2], m.lig_l0[b], m.lig_k[b], m.lig_et[b])
+    v_lig = bundles_energy(m, R, p, pole, ct, st)
     v_con = contact_energy(m, q) + meniscus_energy(m, d, R, p, q[0])
     return v_lig, v_con, vastii_energy(m, quad_force, pole, ct, st)

@@ -27,7 +27,6 @@ class Data(NamedTuple):
     men_shift: np.ndarray       # (2, 2) m, each mobile meniscus's displacement (tibia x, z) along its plane: the last solution
     men_cand: np.ndarray        # (2, n_block) int64, each rim's candidate blocks (Packed.men_block rows)
     men_ref: np.ndarray         # (2, N_MEN_REF) the pose of each rim's candidates (mechanics.meniscus MR_*)
-    men_walk: np.ndarray        # (n_face,) int64, scratch: the faces of one rim walk (mechanics.meniscus.rim_walk)
 
 
 _DATA_TYPE = []
@@ -45,7 +44,7 @@ def make_data(m, men_shift=None) -> Data:
         raise TypeError("men_shift: must be a C-contiguous (2, 2) float64 array")
     n_block = m.men_block.shape[0]
     d = Data(np.zeros(n_face, np.int64), np.zeros((2, 32)), np.zeros((n_face, 6)), np.zeros(m.surf_h.shape[:3]), men_shift,
-             np.zeros((2, n_block), np.int64), np.zeros((2, N_MEN_REF)), np.zeros(n_face, np.int64))
+             np.zeros((2, n_block), np.int64), np.zeros((2, N_MEN_REF)))
     if not _DATA_TYPE:          # every Data is built here, of one type: typed once
         _check_data_type(d)
     return d

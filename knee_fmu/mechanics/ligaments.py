@@ -89,16 +89,19 @@ def pull_direction(end, toward):
 
 
 @njit
-def bundle_path(m, b, R, p, pole, ct, st):
-    """Bundle b at the pose: its ends x1 (origin), x2 (insertion) (femur frame), path length L (m), whether it wraps its
-    sphere and the unit pull directions u1, u2 of its ends (towards the next path point; u_e = -grad_e L)."""
-    x1 = body_point(m.lig_ob[b], (m.lig_o[b, 0], m.lig_o[b, 1], m.lig_o[b, 2]), R, p, pole, ct, st)
-    x2 = body_point(m.lig_ib[b], (m.lig_i[b, 0], m.lig_i[b, 1], m.lig_i[b, 2]), R, p, pole, ct, st)
+def bundle_path(geometry, R, p, pole, ct, st):
+    """A bundle at the pose: its ends x1 (origin), x2 (insertion) (femur frame), path length L (m), whether it wraps its
+    sphere and the unit pull directions u1, u2 of its ends (towards the next path point; u_e = -grad_e L). geometry:
+    (origin body, origin (3-tuple, its frame), insertion body, insertion, has a wrap sphere, the sphere's centre
+    (femur frame), radius m), as :func:`bundle_lengths` reads it from the packed model (the element functions take no
+    model: a call passing it, inlined or not, costs reference counting on each of its arrays)."""
+    ob, o, ib, ins, has_wrap, centre, radius = geometry
+    x1 = body_point(ob, o, R, p, pole, ct, st)
+    x2 = body_point(ib, ins, R, p, pole, ct, st)
     d0, d1, d2 = x2[0] - x1[0], x2[1] - x1[1], x2[2] - x1[2]
     length = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
-    w = m.lig_wrap[b]
-    if w >= 0:
-        wraps, wl, next1, next2 = sphere_wrap(x1, x2, (m.wrap_c[w, 0], m.wrap_c[w, 1], m.wrap_c[w, 2]), m.wrap_r[w])
+    if has_wrap:
+        wraps, wl, next1, next2 = sphere_wrap(x1, x2, centre, radius)
         if wraps:
             return x1, x2, wl, True, pull_direction(x1, next1), pull_direction(x2, next2)
     u = (d0 / length, d1 / length, d2 / length)
@@ -106,7 +109,7 @@ def bundle_path(m, b, R, p, pole, ct, st):
 
 
 @njit
-def path_hessian(m, b, x1, x2, length, wraps, H):
+def path_hessian(centre, radius, x1, x2, length, wraps, H):
     """Hessian of the path length L(x1, x2) (1/m) into H (6, 6), blocks (x1, x1), (x1, x2), (x2, x1), (x2, x2).
 
     Straight: (I - u u^T) / L with the signs of the blocks. Wrapped: L = g(d1) + g(d2) + r acos(u1 . u2)
@@ -123,9 +126,7 @@ def path_hessian(m, b, x1, x2, length, wraps, H):
                 h = ((1.0 if i == j else 0.0) - d[i] * d[j] / (length * length)) / length
                 H[i, j], H[3 + i, 3 + j], H[i, 3 + j], H[3 + i, j] = h, h, -h, -h
         return
-    w = m.lig_wrap[b]
-    r = m.wrap_r[w]
-    c = (m.wrap_c[w, 0], m.wrap_c[w, 1], m.wrap_c[w, 2])
+    r, c = radius, centre
     ra, rc = sub(x1, c), sub(x2, c)
     da, dc = norm(ra), norm(rc)
     ua, uc = scale(ra, 1.0 / da), scale(rc, 1.0 / dc)
@@ -169,12 +170,35 @@ def wrap_clearance(m, b, R, p, pole, ct, st):
 
 
 @njit
-def bundle_stiffness(m, b, x1, x2, length, wraps, u1, u2, tension, Kb):
-    """The end forces' stiffness d (f1, f2) / d (x1, x2) (6, 6, N/m) of bundle b into Kb: f_e = T u_e = -T grad_e L,
-    so d f_e / d x_k = -(T' / L0) grad_e L grad_k L^T - T Hess_ek L (tension T at the path length L)."""
-    path_hessian(m, b, x1, x2, length, wraps, Kb)
-    slope = tension_slope(length / m.lig_l0[b] - 1.0, m.lig_k[b], m.lig_et[b]) / m.lig_l0[b]
+def bundle_stiffness(geometry, law, x1, x2, length, wraps, u1, u2, tension, Kb):
+    """The end forces' stiffness d (f1, f2) / d (x1, x2) (6, 6, N/m) of a bundle (its geometry as bundle_path's, its law
+    (L0 m, k N, e_t)) into Kb: f_e = T u_e = -T grad_e L, so d f_e / d x_k = -(T' / L0) grad_e L grad_k L^T - T Hess_ek L
+    (tension T at the path length L)."""
+    path_hessian(geometry[5], geometry[6], x1, x2, length, wraps, Kb)
+    l0, k, et = law
+    slope = tension_slope(length / l0 - 1.0, k, et) / l0
     g = (u1[0], u1[1], u1[2], u2[0], u2[1], u2[2])      # -grad L
     for i in range(6):
         for j in range(6):
             Kb[i, j] = -slope * g[i] * g[j] - tension * Kb[i, j]
+
+
+@njit
+def bundle_lengths(m, R, p, pole, ct, st, out):
+    """Path lengths (m) of every bundle at the pose into out (n_lig,)."""
+    for b in range(m.lig_k.shape[0]):
+        w = m.lig_wrap[b]
+        geometry = (m.lig_ob[b], (m.lig_o[b, 0], m.lig_o[b, 1], m.lig_o[b, 2]), m.lig_ib[b], (m.lig_i[b, 0], m.lig_i[b, 1], m.lig_i[b, 2]),
+                    w >= 0, (m.wrap_c[w, 0], m.wrap_c[w, 1], m.wrap_c[w, 2]) if w >= 0 else (0.0, 0.0, 0.0), m.wrap_r[w] if w >= 0 else 1.0)
+        out[b] = bundle_path(geometry, R, p, pole, ct, st)[2]
+
+
+@njit
+def bundles_energy(m, R, p, pole, ct, st):
+    """Strain energy (J) of all bundles at the pose."""
+    length = np.empty(m.lig_k.shape[0])
+    bundle_lengths(m, R, p, pole, ct, st, length)
+    v = 0.0
+    for b in range(length.shape[0]):
+        v += bundle_energy(length[b], m.lig_l0[b], m.lig_k[b], m.lig_et[b])
+    return v

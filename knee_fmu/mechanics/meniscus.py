@@ -305,15 +305,13 @@ def face_blocks(face_centre, face_comp, size=16):
 
 
 @njit
-def rim_motion(m, d, ci, geom, fl, R, p, s3):
+def rim_motion(ref, cr, ci, geom, fl, R, p, s3):
     """Upper bound (m) of how far any face of compartment ci has moved relative to its rim (its position t - s3 and its
     position relative to the rim's centre c(flexion)) since the candidates' pose (Data.men_ref); inf without one.
     t - t0 = (R - R0)^T (x - o) + (R^T (o - p) - R0^T (o - p0)) for a face at x (|x - o| <= rho, o the compartment's
-    centroid), |R - R0|_2 = |R - R0|_F / sqrt(2) for rotations."""
-    ref = d.men_ref
+    centroid), |R - R0|_2 = |R - R0|_F / sqrt(2) for rotations. ref, cr: Data.men_ref, Data.cand_ref."""
     if ref[ci, MR_VALID] == 0.0:
         return np.inf
-    cr = d.cand_ref
     o = (cr[ci, CAND_O], cr[ci, CAND_O + 1], cr[ci, CAND_O + 2])
     dr = 0.0
     for k in range(9):
@@ -331,14 +329,9 @@ def rim_motion(m, d, ci, geom, fl, R, p, s3):
 
 
 @njit
-def rim_candidates(m, d, ci, geom, n, offset, fl, R, p, s3, rescan):
-    """The blocks of compartment ci to walk at the pose (R, p, flexion fl) with the rim displaced by s3 (tibia frame):
-    (count, use_cache). use_cache: Data.men_cand[ci, :count], the candidates, hold every block that can touch here;
-    else every block is to be walked. With ``rescan`` the candidates are rebuilt here when they do not hold."""
-    if rim_motion(m, d, ci, geom, fl, R, p, s3) < 0.999 * RIM_MARGIN:
-        return int(d.men_ref[ci, MR_COUNT]), True
-    if not rescan:
-        return 0, False
+def rim_candidates(m, d, ci, geom, n, offset, fl, R, p, s3):
+    """Rebuild compartment ci's candidate blocks (Data.men_cand[ci, :count], men_ref) at the pose (R, p, flexion fl)
+    with the rim displaced by s3 (tibia frame): the blocks that may touch within RIM_MARGIN. Returns their number."""
     compartment_centroid(m, d, ci)
     ps = (p[0] + R[0] * s3[0] + R[1] * s3[1] + R[2] * s3[2], p[1] + R[3] * s3[0] + R[4] * s3[1] + R[5] * s3[2],
           p[2] + R[6] * s3[0] + R[7] * s3[1] + R[8] * s3[2])
@@ -357,59 +350,81 @@ def rim_candidates(m, d, ci, geom, n, offset, fl, R, p, s3, rescan):
     ref[ci, MR_SHIFT], ref[ci, MR_SHIFT + 1], ref[ci, MR_SHIFT + 2] = s3[0], s3[1], s3[2]
     ref[ci, MR_FLEX], ref[ci, MR_COUNT], ref[ci, MR_VALID] = fl, count, 1.0
     ref[ci, MR_SCANS] += 1.0
-    return count, True
+    return count
 
 
 @njit
-def rim_walk(m, d, ci, geom, n, offset, fl, R, p, s3, rescan):
-    """The faces of compartment ci's walk at the pose with the rim displaced by s3 (tibia frame) into Data.men_walk, in
-    block order: those of the blocks that may touch (of the candidates, or of every block when they do not hold; with
-    ``rescan`` the candidates are rebuilt then). Returns their number and the shifted tibia origin p + R s3."""
+def rim_sums(m, d, ci, geom, n, offset, fl, R, p, s3, full, e1, e2, want, acc, jac, A, B, out_men):
+    """One walk over compartment ci's faces with its rim displaced by s3 along its plane (tibia frame): the energy (J),
+    the sum of the face forces on the tibia S (3, tibia frame, N) and of their K = df/dt (9, N/m). With ``full`` also
+    the faces' force and moment on the tibia (femur frame, about p) added to acc[0:6], their records (out_men, unless
+    empty) and, if ``want``, their Jacobian part (jac) and a mobile meniscus's coupling sums (A, B; see
+    meniscus_contact); the candidates are then rebuilt if they do not hold. (The face loop is here once; per-face calls
+    would pay reference counting on the model's arrays.)"""
+    v = 0.0
+    S0, S1, S2 = 0.0, 0.0, 0.0
+    Ks = np.zeros(9)
+    px, pz = -n[0] / n[1], -n[2] / n[1]
+    record = out_men.shape[0] > 0
+    mobile = m.men_on == 2
+    fx, fy, fz, mcx, mcy, mcz = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    # the blocks: the candidates while they hold (rebuilt here on a full pass), else every block; each tested at the pose
+    # (t - s = R^T (c - p - R s): the blocks are culled at the shifted tibia origin ps)
     ps = (p[0] + R[0] * s3[0] + R[1] * s3[1] + R[2] * s3[2], p[1] + R[3] * s3[0] + R[4] * s3[1] + R[5] * s3[2],
           p[2] + R[6] * s3[0] + R[7] * s3[1] + R[8] * s3[2])
     blocks = m.men_block
-    count, cached = rim_candidates(m, d, ci, geom, n, offset, fl, R, p, s3, rescan)
-    nf = 0
-    for kb in range(count if cached else blocks.shape[0]):
+    cached = rim_motion(d.men_ref, d.cand_ref, ci, geom, fl, R, p, s3) < 0.999 * RIM_MARGIN
+    if full and not cached:
+        rim_candidates(m, d, ci, geom, n, offset, fl, R, p, s3)
+        cached = True
+    for kb in range(int(d.men_ref[ci, MR_COUNT]) if cached else blocks.shape[0]):
         b = d.men_cand[ci, kb] if cached else kb
-        if int(blocks[b, BLK_COMP]) != ci:
+        if int(blocks[b, BLK_COMP]) != ci or not block_may_touch(geom, n, offset, fl, R, ps, (blocks[b, BLK_X], blocks[b, BLK_Y], blocks[b, BLK_Z]),
+                                                                 blocks[b, BLK_R]):
             continue
-        if not block_may_touch(geom, n, offset, fl, R, ps, (blocks[b, BLK_X], blocks[b, BLK_Y], blocks[b, BLK_Z]), blocks[b, BLK_R]):
-            continue
-        for k in range(int(blocks[b, BLK_START]), int(blocks[b, BLK_STOP])):
-            d.men_walk[nf] = m.men_order[k]
-            nf += 1
-    return nf, ps
-
-
-@njit
-def walked_face(m, d, k, geom, n, offset, fl, R, ps):
-    """Face k of the last rim_walk: its index i, its centre t in the rim's frame (tibia frame, the rim's displacement
-    removed: R^T (c - ps), ps the shifted origin) and rim_face there."""
-    i = d.men_walk[k]
-    t = rotate_back(R, (m.face_centre[i, 0] - ps[0], m.face_centre[i, 1] - ps[1], m.face_centre[i, 2] - ps[2]))
-    ok, f, K, dep, g = rim_face(geom, n, offset, fl, t, m.face_area[i])
-    return i, t, ok, f, K, dep, g
+        for kf in range(int(blocks[b, BLK_START]), int(blocks[b, BLK_STOP])):
+            i = m.men_order[kf]
+            t = rotate_back(R, (m.face_centre[i, 0] - ps[0], m.face_centre[i, 1] - ps[1], m.face_centre[i, 2] - ps[2]))
+            ok, f, K, dep, g = rim_face(geom, n, offset, fl, t, m.face_area[i])
+            if not ok:
+                continue
+            v += 0.5 * geom[MEN_K] * m.face_area[i] * g * dep * dep
+            S0, S1, S2 = S0 + f[0], S1 + f[1], S2 + f[2]
+            for j in range(9):
+                Ks[j] += K[j]
+            if not full:
+                continue
+            if record:
+                # the face centre moved onto the rim surface along the plane normal, in the tibia frame
+                record_face(out_men, ci, geom[MEN_K] * m.face_area[i] * g * dep, t[0] + dep * n[0] + s3[0], t[1] + dep * n[1] + s3[1],
+                            t[2] + dep * n[2] + s3[2], m.face_area[i], geom[MEN_K] * g * dep)
+            r = (m.face_centre[i, 0] - p[0], m.face_centre[i, 1] - p[1], m.face_centre[i, 2] - p[2])
+            F = rotate(R, f)
+            M = cross(r, F)
+            fx, fy, fz, mcx, mcy, mcz = fx + F[0], fy + F[1], fz + F[2], mcx + M[0], mcy + M[1], mcz + M[2]
+            if not want:
+                continue
+            add_tibia_point_force_jacobian(jac, R, e1, e2, r, F, K)
+            if mobile:
+                add_mobile_coupling(R, e1, e2, r, K, px, pz, A, B)
+    if full:
+        acc[0] += fx
+        acc[1] += fy
+        acc[2] += fz
+        acc[3] += mcx
+        acc[4] += mcy
+        acc[5] += mcz
+    return v, (S0, S1, S2), Ks
 
 
 @njit
 def rim_pass(m, d, ci, geom, n, offset, fl, R, p, sx, sy, sz):
-    """One real pass over compartment ci's faces with its rim displaced by (sx, sy, sz) along its plane (tibia frame):
-    (energy J, sum of the face forces on the tibia S (3, tibia frame, N), sum of their K = df/dt (9, N/m))."""
-    # t - s = R^T (c - p - R s): the blocks are culled at the shifted tibia origin
-    v = 0.0
-    S0, S1, S2 = 0.0, 0.0, 0.0
-    K = np.zeros(9)
-    nf, ps = rim_walk(m, d, ci, geom, n, offset, fl, R, p, (sx, sy, sz), False)
-    for k in range(nf):
-        i, t, ok, f, Kf, dep, g = walked_face(m, d, k, geom, n, offset, fl, R, ps)
-        if not ok:
-            continue
-        v += 0.5 * geom[MEN_K] * m.face_area[i] * g * dep * dep
-        S0, S1, S2 = S0 + f[0], S1 + f[1], S2 + f[2]
-        for j in range(9):
-            K[j] += Kf[j]
-    return v, (S0, S1, S2), K
+    """The rim's energy, force sum S and stiffness sum (:func:`rim_sums`) at the displacement (sx, sy, sz) (the inner
+    solve's pass)."""
+    e = (0.0, 0.0, 0.0)
+    z = np.empty(0)
+    return rim_sums(m, d, ci, geom, n, offset, fl, R, p, (sx, sy, sz), False, e, e, False, z, np.empty((0, 0)),
+                    np.empty((0, 0)), np.empty((0, 0)), np.empty((0, N_MEN_REC)))
 
 
 @njit
@@ -429,45 +444,29 @@ def meniscus_contact(m, d, R, p, e1, e2, fl, want, acc, jac, out_men):
     Hessian of :func:`mobile_solve`."""
     if m.men_on == 0:
         return
-    record = out_men.shape[0] > 0
     geoms = (law_tuple(m.men_geom[0]), law_tuple(m.men_geom[1]))
     pn = m.plane_normal
     normals = ((pn[0, 0], pn[0, 1], pn[0, 2]), (pn[1, 0], pn[1, 1], pn[1, 2]))
     mobile = m.men_on == 2
-    fx, fy, fz, mcx, mcy, mcz = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
     A = np.zeros((3, 5))
     B = np.zeros((5, 2))
+    forces = np.zeros(6)
     for ci in range(2):
         geom, n, offset = geoms[ci], normals[ci], m.plane_offset[ci]
         s3 = (0.0, 0.0, 0.0)
-        px, pz = -n[0] / n[1], -n[2] / n[1]
         ha, hb, hc = 0.0, 0.0, 0.0
         if mobile:
             # the candidates at the inner solve's start, then the solve
-            rim_candidates(m, d, ci, geom, n, offset, fl, R, p, plane_shift(n, d.men_shift[ci, 0], d.men_shift[ci, 1]), True)
+            s0 = plane_shift(n, d.men_shift[ci, 0], d.men_shift[ci, 1])
+            if rim_motion(d.men_ref, d.cand_ref, ci, geom, fl, R, p, s0) >= 0.999 * RIM_MARGIN:
+                rim_candidates(m, d, ci, geom, n, offset, fl, R, p, s0)
             smx, smz, ha, hb, hc = mobile_solve(m, d, ci, geom, n, offset, fl, R, p)
             s3 = plane_shift(n, smx, smz)
             A[:, :] = 0.0
             B[:, :] = 0.0
-        nf, ps = rim_walk(m, d, ci, geom, n, offset, fl, R, p, s3, True)
-        for k in range(nf):
-            i, t, ok, f, K, dep, g = walked_face(m, d, k, geom, n, offset, fl, R, ps)
-            if not ok:
-                continue
-            if record:
-                # the face centre moved onto the rim surface along the plane normal, in the tibia frame
-                record_face(out_men, ci, geom[MEN_K] * m.face_area[i] * g * dep, t[0] + dep * n[0] + s3[0], t[1] + dep * n[1] + s3[1],
-                            t[2] + dep * n[2] + s3[2], m.face_area[i], geom[MEN_K] * g * dep)
-            r = (m.face_centre[i, 0] - p[0], m.face_centre[i, 1] - p[1], m.face_centre[i, 2] - p[2])
-            F = rotate(R, f)
-            M = cross(r, F)
-            fx, fy, fz, mcx, mcy, mcz = fx + F[0], fy + F[1], fz + F[2], mcx + M[0], mcy + M[1], mcz + M[2]
-            if not want:
-                continue
-            add_tibia_point_force_jacobian(jac, R, e1, e2, r, F, K)
-            if mobile:
-                add_mobile_coupling(R, e1, e2, r, K, px, pz, A, B)
+        rim_sums(m, d, ci, geom, n, offset, fl, R, p, s3, True, e1, e2, want, forces, jac, A, B, out_men)
         if mobile and want:
+            px, pz = -n[0] / n[1], -n[2] / n[1]
             det = ha * hc - hb * hb
             for j in range(5):
                 r0 = A[0, j] + px * A[1, j]
@@ -475,12 +474,8 @@ def meniscus_contact(m, d, R, p, e1, e2, fl, want, acc, jac, out_men):
                 d0, d1 = (hc * r0 - hb * r1) / det, (ha * r1 - hb * r0) / det
                 for row in range(5):
                     jac[row, j] -= B[row, 0] * d0 + B[row, 1] * d1
-    acc[0] += fx
-    acc[1] += fy
-    acc[2] += fz
-    acc[3] += mcx
-    acc[4] += mcy
-    acc[5] += mcz
+    for i in range(6):
+        acc[i] += forces[i]
 
 
 @njit

@@ -162,7 +162,9 @@ def test_analytic_jacobian_equals_complex_step(model, surface_model, meniscus_mo
         R, p = tibia_pose(q, m.knee_centre)[:2]
         pole, _, _, _, _, ct, st = patella_pose(m, q[6])
         for b in np.nonzero(m.lig_wrap >= 0)[0]:
-            length, wraps = bundle_path(m, b, R, p, pole, ct, st)[2:4]
+            w = m.lig_wrap[b]
+            geometry = (m.lig_ob[b], tuple(m.lig_o[b]), m.lig_ib[b], tuple(m.lig_i[b]), True, tuple(m.wrap_c[w]), m.wrap_r[w])
+            length, wraps = bundle_path(geometry, R, p, pole, ct, st)[2:4]
             wrapped_taut += bool(wraps and length > m.lig_l0[b])
     if which == "planes":
         assert wrapped_taut > 0        # the wrapped bundles' analytic stiffness (path_hessian) was exercised
