@@ -25,7 +25,8 @@ class Data(NamedTuple):
     cand_data: np.ndarray       # (n_face, 6) centre (femur frame), area and (height field) key and distance of each candidate
     cell_slope: np.ndarray      # (2, nx - 1, nz - 1) bound of each height-field cell's slope (m/m; computed on first use)
     men_shift: np.ndarray       # (2, 2) m, each mobile meniscus's displacement (tibia x, z) along its plane: the last solution
-    men_cand: np.ndarray        # (2, n_block) int64, each rim's candidate blocks (Packed.men_block rows)
+    men_cand: np.ndarray        # (2, n_face) int64, each rim's candidate faces (mechanics.meniscus.rim_candidates)
+    men_key: np.ndarray         # (2, n_face) m, their clearance keys (mechanics.meniscus.rim_gap)
     men_ref: np.ndarray         # (2, N_MEN_REF) the pose of each rim's candidates (mechanics.meniscus MR_*)
 
 
@@ -42,9 +43,9 @@ def make_data(m, men_shift=None) -> Data:
     elif not (isinstance(men_shift, np.ndarray) and men_shift.dtype == np.float64 and men_shift.shape == (2, 2)
               and men_shift.flags.c_contiguous):
         raise TypeError("men_shift: must be a C-contiguous (2, 2) float64 array")
-    n_block = m.men_block.shape[0]
+    n_rim = n_face if m.men_on != 0 else 0
     d = Data(np.zeros(n_face, np.int64), np.zeros((2, 32)), np.zeros((n_face, 6)), np.zeros(m.surf_h.shape[:3]), men_shift,
-             np.zeros((2, n_block), np.int64), np.zeros((2, N_MEN_REF)))
+             np.zeros((2, n_rim), np.int64), np.zeros((2, n_rim)), np.zeros((2, N_MEN_REF)))
     if not _DATA_TYPE:          # every Data is built here, of one type: typed once
         _check_data_type(d)
     return d

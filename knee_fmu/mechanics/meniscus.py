@@ -329,9 +329,25 @@ def rim_motion(ref, cr, ci, geom, fl, R, p, s3):
 
 
 @njit
+def rim_gap(geom, n, offset, fl, t):
+    """Lower bound of the face centre t's (tibia frame, the rim's displacement removed) clearance above the rim, per unit
+    of motion: G / L with G = y - h(u) (y the height above the plane, h the rim at u, 0 inside the inner edge; the face
+    touches only where G < 0) and L = 1 + s max(1, kappa) its Lipschitz constant in t (m)."""
+    cx = geom[MEN_CX] + fl * geom[MEN_DCX]
+    cz = geom[MEN_CZ] + fl * geom[MEN_DCZ]
+    kappa = geom[MEN_KAPPA]
+    u = np.sqrt((t[0] - cx) ** 2 + (kappa * (t[2] - cz)) ** 2) - geom[MEN_RIN]
+    y = n[0] * t[0] + n[1] * t[1] + n[2] * t[2] - offset
+    h = rim_profile(u, geom[MEN_WIDTH], geom[MEN_SLOPE], geom[MEN_HEIGHT])[0]
+    return (y - h) / ((1.0 + geom[MEN_SLOPE] * max(1.0, kappa)) * (1.0 + 1e-9))
+
+
+@njit
 def rim_candidates(m, d, ci, geom, n, offset, fl, R, p, s3):
-    """Rebuild compartment ci's candidate blocks (Data.men_cand[ci, :count], men_ref) at the pose (R, p, flexion fl)
-    with the rim displaced by s3 (tibia frame): the blocks that may touch within RIM_MARGIN. Returns their number."""
+    """Rebuild compartment ci's candidate faces (Data.men_cand[ci, :count], their keys men_key, the pose in men_ref) at
+    the pose (R, p, flexion fl) with the rim displaced by s3 (tibia frame): the faces of the blocks that may touch
+    within RIM_MARGIN whose clearance key (:func:`rim_gap`) is below RIM_MARGIN, in block order. A face whose key
+    exceeds the faces' motion since (:func:`rim_motion`) cannot touch. Returns their number."""
     compartment_centroid(m, d, ci)
     ps = (p[0] + R[0] * s3[0] + R[1] * s3[1] + R[2] * s3[2], p[1] + R[3] * s3[0] + R[4] * s3[1] + R[5] * s3[2],
           p[2] + R[6] * s3[0] + R[7] * s3[1] + R[8] * s3[2])
@@ -340,9 +356,16 @@ def rim_candidates(m, d, ci, geom, n, offset, fl, R, p, s3):
     for b in range(blocks.shape[0]):
         if int(blocks[b, BLK_COMP]) != ci:
             continue
-        if block_may_touch(geom, n, offset, fl, R, ps, (blocks[b, BLK_X], blocks[b, BLK_Y], blocks[b, BLK_Z]), blocks[b, BLK_R] + RIM_MARGIN):
-            d.men_cand[ci, count] = b
-            count += 1
+        if not block_may_touch(geom, n, offset, fl, R, ps, (blocks[b, BLK_X], blocks[b, BLK_Y], blocks[b, BLK_Z]), blocks[b, BLK_R] + RIM_MARGIN):
+            continue
+        for kf in range(int(blocks[b, BLK_START]), int(blocks[b, BLK_STOP])):
+            i = m.men_order[kf]
+            key = rim_gap(geom, n, offset, fl, rotate_back(R, (m.face_centre[i, 0] - ps[0], m.face_centre[i, 1] - ps[1],
+                                                                m.face_centre[i, 2] - ps[2])))
+            if key < RIM_MARGIN:
+                d.men_cand[ci, count] = i
+                d.men_key[ci, count] = key
+                count += 1
     ref = d.men_ref
     for k in range(9):
         ref[ci, MR_R0 + k] = R[k]
@@ -368,45 +391,42 @@ def rim_sums(m, d, ci, geom, n, offset, fl, R, p, s3, full, e1, e2, want, acc, j
     record = out_men.shape[0] > 0
     mobile = m.men_on == 2
     fx, fy, fz, mcx, mcy, mcz = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
-    # the blocks: the candidates while they hold (rebuilt here on a full pass), else every block; each tested at the pose
-    # (t - s = R^T (c - p - R s): the blocks are culled at the shifted tibia origin ps)
+    # the candidates (rebuilt here when they do not hold); of those the faces whose key the motion since has reached
+    # (t - s = R^T (c - p - R s): the faces in the rim's frame, about the shifted tibia origin ps)
     ps = (p[0] + R[0] * s3[0] + R[1] * s3[1] + R[2] * s3[2], p[1] + R[3] * s3[0] + R[4] * s3[1] + R[5] * s3[2],
           p[2] + R[6] * s3[0] + R[7] * s3[1] + R[8] * s3[2])
-    blocks = m.men_block
-    cached = rim_motion(d.men_ref, d.cand_ref, ci, geom, fl, R, p, s3) < 0.999 * RIM_MARGIN
-    if full and not cached:
+    moved = rim_motion(d.men_ref, d.cand_ref, ci, geom, fl, R, p, s3)
+    if moved >= 0.999 * RIM_MARGIN:
         rim_candidates(m, d, ci, geom, n, offset, fl, R, p, s3)
-        cached = True
-    for kb in range(int(d.men_ref[ci, MR_COUNT]) if cached else blocks.shape[0]):
-        b = d.men_cand[ci, kb] if cached else kb
-        if int(blocks[b, BLK_COMP]) != ci or not block_may_touch(geom, n, offset, fl, R, ps, (blocks[b, BLK_X], blocks[b, BLK_Y], blocks[b, BLK_Z]),
-                                                                 blocks[b, BLK_R]):
+        moved = rim_motion(d.men_ref, d.cand_ref, ci, geom, fl, R, p, s3)
+    cand, keys = d.men_cand, d.men_key
+    for kc in range(int(d.men_ref[ci, MR_COUNT])):
+        if keys[ci, kc] > moved:
             continue
-        for kf in range(int(blocks[b, BLK_START]), int(blocks[b, BLK_STOP])):
-            i = m.men_order[kf]
-            t = rotate_back(R, (m.face_centre[i, 0] - ps[0], m.face_centre[i, 1] - ps[1], m.face_centre[i, 2] - ps[2]))
-            ok, f, K, dep, g = rim_face(geom, n, offset, fl, t, m.face_area[i])
-            if not ok:
-                continue
-            v += 0.5 * geom[MEN_K] * m.face_area[i] * g * dep * dep
-            S0, S1, S2 = S0 + f[0], S1 + f[1], S2 + f[2]
-            for j in range(9):
-                Ks[j] += K[j]
-            if not full:
-                continue
-            if record:
-                # the face centre moved onto the rim surface along the plane normal, in the tibia frame
-                record_face(out_men, ci, geom[MEN_K] * m.face_area[i] * g * dep, t[0] + dep * n[0] + s3[0], t[1] + dep * n[1] + s3[1],
-                            t[2] + dep * n[2] + s3[2], m.face_area[i], geom[MEN_K] * g * dep)
-            r = (m.face_centre[i, 0] - p[0], m.face_centre[i, 1] - p[1], m.face_centre[i, 2] - p[2])
-            F = rotate(R, f)
-            M = cross(r, F)
-            fx, fy, fz, mcx, mcy, mcz = fx + F[0], fy + F[1], fz + F[2], mcx + M[0], mcy + M[1], mcz + M[2]
-            if not want:
-                continue
-            add_tibia_point_force_jacobian(jac, R, e1, e2, r, F, K)
-            if mobile:
-                add_mobile_coupling(R, e1, e2, r, K, px, pz, A, B)
+        i = cand[ci, kc]
+        t = rotate_back(R, (m.face_centre[i, 0] - ps[0], m.face_centre[i, 1] - ps[1], m.face_centre[i, 2] - ps[2]))
+        ok, f, K, dep, g = rim_face(geom, n, offset, fl, t, m.face_area[i])
+        if not ok:
+            continue
+        v += 0.5 * geom[MEN_K] * m.face_area[i] * g * dep * dep
+        S0, S1, S2 = S0 + f[0], S1 + f[1], S2 + f[2]
+        for j in range(9):
+            Ks[j] += K[j]
+        if not full:
+            continue
+        if record:
+            # the face centre moved onto the rim surface along the plane normal, in the tibia frame
+            record_face(out_men, ci, geom[MEN_K] * m.face_area[i] * g * dep, t[0] + dep * n[0] + s3[0], t[1] + dep * n[1] + s3[1],
+                        t[2] + dep * n[2] + s3[2], m.face_area[i], geom[MEN_K] * g * dep)
+        r = (m.face_centre[i, 0] - p[0], m.face_centre[i, 1] - p[1], m.face_centre[i, 2] - p[2])
+        F = rotate(R, f)
+        M = cross(r, F)
+        fx, fy, fz, mcx, mcy, mcz = fx + F[0], fy + F[1], fz + F[2], mcx + M[0], mcy + M[1], mcz + M[2]
+        if not want:
+            continue
+        add_tibia_point_force_jacobian(jac, R, e1, e2, r, F, K)
+        if mobile:
+            add_mobile_coupling(R, e1, e2, r, K, px, pz, A, B)
     if full:
         acc[0] += fx
         acc[1] += fy

@@ -54,8 +54,8 @@ def run(state, model, ks, phase=0.0):
 
 
 def test_packed_holds_parameters_only_and_solves_never_write_it(mobile):
-    assert not set(Packed._fields) & {"cand", "cand_ref", "cand_data", "cell_slope", "men_cand", "men_ref"}
-    assert set(Data._fields) == {"cand", "cand_ref", "cand_data", "cell_slope", "men_shift", "men_cand", "men_ref"}
+    assert not set(Packed._fields) & {"cand", "cand_ref", "cand_data", "cell_slope", "men_cand", "men_key", "men_ref"}
+    assert set(Data._fields) == {"cand", "cand_ref", "cand_data", "cell_slope", "men_shift", "men_cand", "men_key", "men_ref"}
     for model in (mobile, load_model(SURFACE)):
         m = pack(model)
         before = [np.array(x, copy=True) if isinstance(x, np.ndarray) else x for x in m]

@@ -234,8 +234,8 @@ def test_culled_rims_equal_the_unculled_walk(models, mobile, kind):
             np.testing.assert_array_equal(jac, jac2)
     scans = kept.men_ref[:, mn.MR_SCANS] - scans0
     assert np.all(scans >= 2) and np.all(scans < n_steps)
-    # the candidates are few of the blocks
-    assert np.all(kept.men_ref[:, mn.MR_COUNT] < 0.5 * m.men_block.shape[0])
+    # the candidates are few of the faces
+    assert np.all(kept.men_ref[:, mn.MR_COUNT] < 0.5 * m.face_area.shape[0])
 
 
 def test_analytic_rim_jacobian_is_the_complex_step(models):
