@@ -128,9 +128,9 @@ def ligament_forces(m, R, p, e1, e2, pole, dpole, ddpole, w, dw, ct, st, want, a
     Kb = np.zeros((6, 6))
     for b in range(m.lig_k.shape[0]):
         ob, ib = m.lig_ob[b], m.lig_ib[b]
-        w = m.lig_wrap[b]
-        geometry = (ob, (m.lig_o[b, 0], m.lig_o[b, 1], m.lig_o[b, 2]), ib, (m.lig_i[b, 0], m.lig_i[b, 1], m.lig_i[b, 2]), w >= 0,
-                    (m.wrap_c[w, 0], m.wrap_c[w, 1], m.wrap_c[w, 2]) if w >= 0 else (0.0, 0.0, 0.0), m.wrap_r[w] if w >= 0 else 1.0)
+        s = m.lig_wrap[b]       # its wrap sphere (w is the patella's rotation rate)
+        geometry = (ob, (m.lig_o[b, 0], m.lig_o[b, 1], m.lig_o[b, 2]), ib, (m.lig_i[b, 0], m.lig_i[b, 1], m.lig_i[b, 2]), s >= 0,
+                    (m.wrap_c[s, 0], m.wrap_c[s, 1], m.wrap_c[s, 2]) if s >= 0 else (0.0, 0.0, 0.0), m.wrap_r[s] if s >= 0 else 1.0)
         law = (m.lig_l0[b], m.lig_k[b], m.lig_et[b])
         x1, x2, length, wraps, u1, u2 = bundle_path(geometry, R, p, pole, ct, st)
         strain = length / law[0] - 1.0
