@@ -74,7 +74,7 @@ def test_rim_mesh_is_closed_and_its_top_is_the_rim_profile(default):
         dx = top[:, 0] - (g[MEN_CX] + flexion * g[MEN_DCX])
         dz = top[:, 2] - (g[MEN_CZ] + flexion * g[MEN_DCZ])
         u = np.sqrt(dx * dx + (g[MEN_KAPPA] * dz) ** 2) - g[MEN_RIN]
-        h = np.array([rim_profile(complex(x), g[MEN_WIDTH], g[MEN_SLOPE], g[MEN_HEIGHT])[0].real for x in u])
+        h = np.array([rim_profile(float(x), g[MEN_WIDTH], g[MEN_SLOPE], g[MEN_HEIGHT])[0] for x in u])
         np.testing.assert_allclose(top @ n - offset, h, atol=1e-12)
 
 
