@@ -273,8 +273,12 @@ def cmd_export_osim(args):
     print(f"wrote {path} (meshes {', '.join(p.name for p in output_files(model, path)[1:])} beside it)")
     if model.meniscus != "none":
         print(f"note: {Path(model.source).name} has meniscal rims (meniscus.kind = {model.meniscus!r}); the .osim writes them as "
-              "rim meshes in elastic foundations, OpenSim's nearest equivalent of the rim law, placed for the exported "
-              "flexion (docs/opensim_export.md gives the measured difference)", file=sys.stderr)
+              "rim meshes in elastic foundations, OpenSim's nearest equivalent of the rim law (its force differs from the "
+              "project's by the rim's local |grad d|^2, so the exported knee rests up to about 0.04 deg / 0.05 mm away from "
+              "the project's equilibrium)"
+              + ("; the mobile menisci slide on their seats, held by their horn law (ExpressionBasedBushingForce)"
+                 if model.meniscus == "mobile" else "")
+              + "; docs/opensim_export.md gives the measured differences", file=sys.stderr)
     return 0
 
 
