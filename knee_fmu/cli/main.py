@@ -274,8 +274,8 @@ def cmd_export_osim(args):
     if model.meniscus != "none":
         print(f"note: {Path(model.source).name} has meniscal rims (meniscus.kind = {model.meniscus!r}); the .osim writes them as "
               "rim meshes in elastic foundations, OpenSim's nearest equivalent of the rim law (its force differs from the "
-              "project's by the rim's local |grad d|^2, so the exported knee rests up to about 0.04 deg / 0.05 mm away from "
-              "the project's equilibrium)"
+              "project's by the rim's local |grad d|^2, so the exported knee rests hundredths of a degree and of a millimetre "
+              "away from the project's equilibrium)"
               + ("; the mobile menisci slide on their seats, held by their horn law (ExpressionBasedBushingForce)"
                  if model.meniscus == "mobile" else "")
               + "; docs/opensim_export.md gives the measured differences", file=sys.stderr)
