@@ -27,6 +27,7 @@ from ..core.errors import InputError
 from ..core.rotations import zxy_from_trig
 from .anthropometry import LegGeometry, LegSegments
 from .cycle import _IS_TRANSLATION, PERIODIC_CHANNELS, GaitCycle
+from .muscles import REFERENCE_FEMUR_LENGTH
 
 GRAVITY_G = np.array([0.0, -GRAVITY, 0.0])  # m/s2, ground
 #: order of the knee's secondary coordinates used to place the shank
@@ -239,6 +240,12 @@ SUPPORT_TENDON_OFFSET = 0.0047
 SUPPORT_MARGIN = 0.03
 
 
+def rule_line_scale(geometry: LegGeometry) -> float:
+    """Factor of the rule lines' points (hamstrings, gastrocnemius, frontal support; m on the normative limb, femur
+    REFERENCE_FEMUR_LENGTH) on bones of this geometry (femur frame knee centre, m): femur length over the reference's."""
+    return abs(float(geometry.knee_in_femur[1])) / REFERENCE_FEMUR_LENGTH
+
+
 @dataclass(frozen=True)
 class Muscles:
     """The knee muscles that balance the knee moment the motion requires.
@@ -246,7 +253,7 @@ class Muscles:
     vastii_tone: N, the vastii never pull less (the knee model's calibrated ``quadriceps.tone``; the knee
     raises any smaller force to it). Hamstrings: a medial head (semimembranosus + semitendinosus) and a
     lateral one (biceps femoris long head), each a straight line from its origin (pelvis frame) to its
-    tibial point (tibia frame), m at the reference subject (scaled with the subject's height);
+    tibial point (tibia frame), m on the normative limb (scaled with the femur length: :func:`rule_line_scale`);
     medial_share: fraction of the hamstrings force in the medial head.  With E the required extensor
     moment and r the knee's extensor moment arm: the vastii give max(E / r, tone); with the foot off the ground
     the hamstrings, flexors of moment arm r_h (from the lines of action), balance the rest: H = (tone r - E) / r_h
@@ -428,24 +435,29 @@ class LimbEvaluator:
         k = kernel.PV_M_SHANK
         pv[k:k + 8] = np.r_[segments.shank.mass, segments.foot.mass, np.diag(segments.shank.inertia), np.diag(segments.foot.inertia)]
         if muscles is not None:
+            # the rule lines' points fit the normative limb (femur REFERENCE_FEMUR_LENGTH): scaled to the bones in use, as
+            # MuscleSet.scale_for does (a user trial's cycle is fitted on bones already at the subject's size, where
+            # segments.height / cycle.reference_height is 1)
+            line_scale = rule_line_scale(geo)
+            self.rule_line_scale = line_scale
             k = kernel.PV_MUSCLES
             pv[k:k + 3] = 1.0, muscles.vastii_tone, muscles.medial_share
             k = kernel.PV_MED_HEAD
-            pv[k:k + 12] = scale * np.r_[muscles.medial_origin, muscles.medial_insertion, muscles.lateral_origin,
-                                         muscles.lateral_insertion]
+            pv[k:k + 12] = line_scale * np.r_[muscles.medial_origin, muscles.medial_insertion, muscles.lateral_origin,
+                                              muscles.lateral_insertion]
             if muscles.gastrocnemius:
                 k = kernel.PV_GASTROCNEMIUS
                 pv[k:k + 3] = 1.0, muscles.gastrocnemius_share, muscles.gastrocnemius_medial_share
                 k = kernel.PV_GAS_MED_ORIGIN
-                pv[k:k + 9] = scale * np.r_[muscles.gastrocnemius_medial_origin, muscles.gastrocnemius_lateral_origin,
-                                            muscles.gastrocnemius_insertion]
+                pv[k:k + 9] = line_scale * np.r_[muscles.gastrocnemius_medial_origin, muscles.gastrocnemius_lateral_origin,
+                                                 muscles.gastrocnemius_insertion]
             if muscles.frontal_support:
                 k = kernel.PV_SUPPORT
                 # the half-spacing is the knee model's (not scaled with the subject)
                 pv[k:k + 3] = 1.0, muscles.frontal_support_margin * segments.body_mass * GRAVITY, muscles.frontal_support_half_spacing
                 k = kernel.PV_SUP_MED_HEAD
-                pv[k:k + 12] = scale * np.r_[muscles.medial_support_origin, muscles.medial_support_insertion,
-                                             muscles.lateral_support_origin, muscles.lateral_support_insertion]
+                pv[k:k + 12] = line_scale * np.r_[muscles.medial_support_origin, muscles.medial_support_insertion,
+                                                  muscles.lateral_support_origin, muscles.lateral_support_insertion]
                 pv[kernel.PV_SUPPORT_TENDON_OFFSET] = muscles.frontal_support_tendon_offset
         from . import static_optimization as so
 

@@ -305,3 +305,32 @@ def test_gastrocnemius_rejects_bad_parameters():
         limb.Muscles(gastrocnemius_share=-0.1)
     with pytest.raises(ValueError, match="gastrocnemius_insertion"):
         limb.Muscles(gastrocnemius_insertion=(0.0, 1.0, 0.0))
+
+
+def test_rule_lines_follow_the_bones_of_a_user_trial(cycle):
+    """A user trial's cycle is fitted on bones already at the subject's size (reference_height = the subject's height,
+    translations and centre of pressure in its own metres): the rule lines (hamstrings, gastrocnemius, frontal support)
+    scale with those bones as on the normative cycle scaled to the same subject, so every output agrees."""
+    from knee_fmu.gait.cycle import TRANSLATION_CHANNELS
+
+    height = 1.60
+    s = height / cycle.reference_height
+    user = replace(cycle, reference_height=height, geometry=cycle.geometry.scaled(s),
+                   periodic={c: np.asarray(v, float) * (s if c in TRANSLATION_CHANNELS else 1.0) for c, v in cycle.periodic.items()},
+                   stance={c: np.asarray(v, float) * (s if c.startswith("cop_") else 1.0) for c, v in cycle.stance.items()},
+                   stride={c: float(v) * s for c, v in cycle.stride.items()})
+    scaled = anthropometry.leg_segments(60.0, height, cycle.geometry, cycle.reference_height)
+    user_segments = anthropometry.leg_segments(60.0, height, user.geometry, user.reference_height)
+    muscles = limb.Muscles(gastrocnemius=True, frontal_support=True)
+    a = limb.LimbEvaluator(cycle, scaled, muscles=muscles)
+    b = limb.LimbEvaluator(user, user_segments, muscles=muscles)
+    seen = set()
+    for p in np.linspace(0.0, 1.0, 40, endpoint=False):
+        va, _ = a.evaluate(p * a.T, None, 0.045)
+        vb, _ = b.evaluate(p * b.T, None, 0.045)
+        np.testing.assert_allclose(vb, va, rtol=1e-7, atol=1e-6)
+        oa = a.outputs(p * a.T, None, 0.045)
+        seen |= {n for n in ("hamstrings_force", "gastrocnemius_force", "medial_support_force", "lateral_support_force")
+                 if getattr(oa, n) > 1.0}
+    assert seen == {"hamstrings_force", "gastrocnemius_force", "medial_support_force", "lateral_support_force"}
+    assert b.rule_line_scale == pytest.approx(s, rel=1e-12) and a.rule_line_scale == pytest.approx(s, rel=1e-12)
