@@ -77,12 +77,16 @@ __all__ = ["INPUT_LIMITS", "LOADED_FLEXION_MAX", "accepted_flexion_range",
 #: knee.flexion is accepted over the model's ``flexion_range``. The ranges cover a gait cycle
 #: (measured peaks: vastii 610 N, tibia force x/y/z 178/838/137 N, moments x/y/z 26/9.5/50 N.m; x 30 N.m with the meniscal
 #: rims: the tibia-frame split of the moment follows the tibia's rotation; walking peaks 0.4-0.6 N.m/kg)
-#: with margin; the solver converges over the whole box (tools/fuzz_knee_fmu.py). Beyond them the
-#: patellar tendon saturates or the tibia leaves the model's representable range.
+#: with margin. tibia.load.force.y reaches 6000 N (6 BW at 100 kg): with muscle forces along their lines (static
+#: optimization) the axial load of walking is 2765 N for a 66.7 kg subject (docs/muscles.md), and in vivo peak knee
+#: contact forces average 2.6 BW in walking and 3.2-3.5 BW on stairs (Kutzner et al. 2010, J Biomech 43:2164),
+#: higher in jogging. The shear and moment ranges cover the same peaks (shear 10-20 times below the axial force,
+#: frontal and flexion moments up to about 3 % BW.m, Kutzner et al. 2010). The solver converges over the whole box
+#: (tools/fuzz_knee_fmu.py). Beyond them the patellar tendon saturates or the tibia leaves the model's representable range.
 INPUT_LIMITS = {
     "quadriceps.force": (0.0, 3000.0),
     "tibia.load.force.x": (-500.0, 500.0),
-    "tibia.load.force.y": (-500.0, 2000.0),
+    "tibia.load.force.y": (-500.0, 6000.0),
     "tibia.load.force.z": (-500.0, 500.0),
     "tibia.load.moment.x": (-45.0, 45.0),
     "tibia.load.moment.y": (-15.0, 15.0),
