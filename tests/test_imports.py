@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import ast
 import functools
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -26,15 +27,31 @@ ROOT = PKG_DIR.parent
 ROOT_MODULES = sorted({p.stem for p in ROOT.glob("*.py")} | {p.name for p in ROOT.iterdir() if p.is_dir() and (p / "__init__.py").is_file()
                                                              and p.name != PACKAGE} | {"tools", "cosim_examples", "tests"})
 
+LIGHT_MODULES = ["knee_fmu", "knee_fmu.gait", "knee_fmu.cosim", "knee_fmu.report.cosim", "knee_fmu.cli.main", "knee_fmu.studies"]
+
+
 def _run(code: str):
     return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
 
 
-@pytest.mark.parametrize("module", ["knee_fmu", "knee_fmu.gait", "knee_fmu.cosim",
-                                    "knee_fmu.report.cosim", "knee_fmu.cli.main", "knee_fmu.studies"])
-def test_light_modules_do_not_import_numba(module):
-    r = _run(f"import {module}, sys; assert 'numba' not in sys.modules, sorted(m for m in sys.modules if 'numba' in m)[:5]")
+@pytest.fixture(scope="module")
+def numba_after_light_imports():
+    """One fresh interpreter imports LIGHT_MODULES in order; module -> the numba modules loaded once it was imported.
+
+    Equivalent to one interpreter per module: an import only adds modules, so numba is absent after the i-th import
+    exactly when none of the first i imports it, and the first module after which it appears is the one that brings it.
+    """
+    r = _run("import importlib, json, sys\n"
+             f"for name in {LIGHT_MODULES!r}:\n"
+             "    importlib.import_module(name)\n"
+             "    print(json.dumps([name, sorted(m for m in sys.modules if 'numba' in m)[:5]]))\n")
     assert r.returncode == 0, r.stderr
+    return dict(json.loads(line) for line in r.stdout.splitlines())
+
+
+@pytest.mark.parametrize("module", LIGHT_MODULES)
+def test_light_modules_do_not_import_numba(numba_after_light_imports, module):
+    assert numba_after_light_imports[module] == [], f"numba imported by {module} (or one before it)"
 
 
 def test_mechanics_names_resolve_lazily():
@@ -69,9 +86,15 @@ def _resolve(module: str, is_package: bool, node: ast.ImportFrom) -> str:
     return ".".join(base + ([node.module] if node.module else []))
 
 
+@functools.lru_cache(maxsize=None)
+def parsed(path: Path) -> ast.Module:
+    """The syntax tree of a package file, parsed once per session (the tests only read it)."""
+    return ast.parse(path.read_text(encoding="utf-8"), filename=str(path))
+
+
 def imports_of(module: str, path: Path, modules) -> tuple[set, set]:
     """(package modules imported by ``module``, foreign top-level names imported) from every import statement."""
-    tree = ast.parse(path.read_text(encoding="utf-8"), filename=str(path))
+    tree = parsed(path)
     is_package = path.name == "__init__.py"
     inner, outer = set(), set()
 
@@ -178,8 +201,7 @@ def test_no_subprocess_of_a_repository_root_script():
     scripts = sorted(p.name for p in ROOT.glob("*.py"))
     bad = []
     for name, path in module_files().items():
-        tree = ast.parse(path.read_text(encoding="utf-8"))
-        for node in ast.walk(tree):
+        for node in ast.walk(parsed(path)):
             if isinstance(node, ast.BinOp) and _names_a_script(node, scripts):
                 bad.append((name, node.lineno))
             if isinstance(node, ast.Call) and getattr(node.func, "attr", None) in ("run", "Popen", "call", "check_call", "check_output"):
