@@ -71,10 +71,19 @@ def test_bundle_styles_are_distinct_and_grouped():
         assert len({bundle_style(n)["color"] for n in names}) == len(names)
 
 
-def test_validation_figures(model, small_battery):
+@pytest.fixture(scope="module")
+def validation_figs(model, small_battery):
+    """validation_figures of the small battery, rendered once for the tests that only read them."""
     from knee_fmu.report.validation import validation_figures
 
     figs = validation_figures(model, small_battery)
+    yield figs
+    for f in figs.values():
+        plt.close(f)
+
+
+def test_validation_figures(validation_figs):
+    figs = validation_figs
     assert set(figs) == {"passive_flexion.png", "passive_contact_profile.png", "passive_strain.png", "laxity.png"}
     pf = check_figure(figs["passive_flexion.png"], 3)
     rot = pf["passive secondary rotations"]
@@ -117,10 +126,8 @@ def test_model_comparison_figure(model, small_battery):
     assert any("cadaver" in lab for lab in labels["mean contact pressure"])
 
 
-def test_passive_reference_colour_matched(model, small_battery):
-    from knee_fmu.report.validation import validation_figures
-
-    figs = validation_figures(model, small_battery)
+def test_passive_reference_colour_matched(validation_figs):
+    figs = validation_figs
     ax = _panels(figs["passive_flexion.png"])[0]
     lines = {ln.get_label(): matplotlib.colors.to_hex(ln.get_color()) for ln in ax.get_lines()}
     bars = {c.get_label(): matplotlib.colors.to_hex(c.lines[0].get_color()) for c in ax.containers}
@@ -129,8 +136,6 @@ def test_passive_reference_colour_matched(model, small_battery):
     # legends sit below the axes, outside the data area (never over the bands)
     for a in _panels(figs["laxity.png"]):
         assert a.get_legend().get_bbox_to_anchor().y1 < a.bbox.y0 + 1
-    for f in figs.values():
-        plt.close(f)
 
 
 def _gait_result(n=400):
@@ -169,18 +174,18 @@ def test_gait_figures():
     shown = [lab for labels in ligs.values() for lab in labels if lab in LIGAMENT_NAMES]
     assert sorted(shown) == sorted(LIGAMENT_NAMES)          # every bundle named once, none "ligament"
     assert all(any(lab.startswith("toe-off") for lab in labels) for labels in ligs.values())
+    # (a figure closed by check_figure keeps its axes and artists: the checks below read the same figures)
     kin = check_figure(figs["secondary_kinematics.png"], 2)
-    ylabels = [ax.get_ylabel() for ax in _panels(gait_figures(_gait_result(), 77.5)["secondary_kinematics.png"])]
+    ylabels = [ax.get_ylabel() for ax in _panels(figs["secondary_kinematics.png"])]
     assert ylabels == ["rotation (deg)", "translation (mm)"], (ylabels, kin)
-    figs2 = gait_figures(_gait_result(), 77.5)
-    q_axes = _panels(figs2["quadriceps_force.png"])
+    q_axes = _panels(figs["quadriceps_force.png"])
     assert [ax.get_ylabel() for ax in q_axes] == ["force (N)", "moment (N.m)"]
-    check_figure(figs2["quadriceps_force.png"], 2)
+    check_figure(figs["quadriceps_force.png"], 2)
     # toe-off at the stance flag's 1 -> 0 (62 % of the cycle)
-    ax = _panels(figs2["contact_bw.png"])[0]
+    ax = _panels(figs["contact_bw.png"])[0]
     toe = [ln for ln in ax.get_lines() if ln.get_label().startswith("toe-off")]
     assert len(toe) == 1 and abs(toe[0].get_xdata()[0] - 62.0) < 0.5
-    for f in list(figs2.values()):
+    for f in list(figs.values()):
         plt.close(f)
 
 
