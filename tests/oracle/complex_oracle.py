@@ -14,7 +14,6 @@ from typing import NamedTuple
 
 import numpy as np
 
-from knee_fmu.core.jit import njit
 from knee_fmu.mechanics.assembly import (
     CON_AREA,
     CON_COP_X,
@@ -75,6 +74,7 @@ from knee_fmu.mechanics.meniscus import (
     plane_shift,
 )
 from knee_fmu.mechanics.meniscus import rim_face as rim_face_jet
+from tests.oracle.jit import njit
 
 COMPLEX_STEP = 1e-20
 NO_MOMENTS = np.zeros((0, N_MOMENTS))   # generalized(): no area moments, the per-face loop
