@@ -32,9 +32,9 @@ def _ie_stiffness(rc, model, compression):
     return rc.secant(moments, ir)
 
 
-def test_rims_make_the_conforming_surface_stiffen_with_compression():
+def test_rims_make_the_conforming_surface_stiffen_with_compression(surface_model):
     rc = _restraint_curves()
-    surface = load_model(ROOT / "models" / "surface_knee.toml")
+    surface = surface_model
     rims = load_model(SURFACE_RIMS)
     k_surface = [_ie_stiffness(rc, surface, f) for f in (0.0, 1000.0)]
     k_rims = [_ie_stiffness(rc, rims, f) for f in (0.0, 1000.0, 2000.0)]

@@ -19,7 +19,7 @@ from knee_fmu.solve.state import accepted_flexion_range
 pytest.importorskip("pythonfmu")
 
 import knee_fmu.solve.state as kstate  # noqa: E402
-from knee_fmu import EquilibriumError, load_model  # noqa: E402
+from knee_fmu import EquilibriumError  # noqa: E402
 from knee_fmu.fmu.knee_slave import REAL_OUTPUTS, KneeModel  # noqa: E402
 from knee_fmu.model.loader import PARAMETER_LIMITS  # noqa: E402
 
@@ -76,10 +76,10 @@ def test_fuzz_counts_are_zero():
     assert counts["max_normalised_difference"] < 1e-4
 
 
-def test_big_jump_steps_are_the_cold_solution():
+def test_big_jump_steps_are_the_cold_solution(default_model):
     """Issue 10: from 0 deg, one step to 75 deg at 0 N returned internal rotation -1.416 rad, 21.5 kN."""
     knee = Slave().init(**{"knee.flexion": 0.0, "quadriceps.force": 0.0})
-    model = load_model(None)
+    model = default_model
     for flexion in (75 * DEG, 0.0, accepted_flexion_range(model)[1], accepted_flexion_range(model)[0]):
         knee.set(**{"knee.flexion": flexion})
         assert knee.s.do_step(knee.s._time, H) is True
@@ -213,7 +213,7 @@ def test_missing_model_file_fails_initialization(tmp_path):
     assert any(str(missing) in m for m in knee.messages(3))
 
 
-def test_declared_ranges_are_the_accepted_ranges():
+def test_declared_ranges_are_the_accepted_ranges(default_model):
     meta = KneeModel.variable_metadata()
     assert (meta["body_mass"]["min"], meta["body_mass"]["max"]) == PARAMETER_LIMITS["body_mass"]
     assert (meta["cartilage_stiffness"]["min"], meta["cartilage_stiffness"]["max"]) == PARAMETER_LIMITS["cartilage_stiffness"]
@@ -222,7 +222,7 @@ def test_declared_ranges_are_the_accepted_ranges():
     for name, (lo, hi) in kstate.INPUT_LIMITS.items():
         assert (meta[name]["min"], meta[name]["max"]) == (lo, hi)
     # the model refuses just outside the declared parameter ranges and accepts their ends
-    model = load_model(None)
+    model = default_model
     lo, hi = PARAMETER_LIMITS["body_mass"]
     model.with_overrides(body_mass=lo)
     model.with_overrides(body_mass=hi)
@@ -259,9 +259,9 @@ def test_invalid_model_file_fails_initialization(tmp_path):
     assert any(str(bad) in m for m in knee.messages(3))
 
 
-def test_smooth_sweep_over_the_declared_range_and_back_is_the_cold_solution():
+def test_smooth_sweep_over_the_declared_range_and_back_is_the_cold_solution(default_model):
     """Issue 10: a 0-120 deg sweep Discarded from 102.8 deg and came back to 0 deg at internal rotation -1.6 rad."""
-    model = load_model(None)
+    model = default_model
     lo, hi = accepted_flexion_range(model)
     angles = np.concatenate([np.linspace(0.0, hi, 46), np.linspace(hi, lo, 51)[1:], np.linspace(lo, 0.0, 6)[1:]])
     knee = Slave().init(**{"knee.flexion": 0.0, "quadriceps.force": 0.0})
@@ -273,7 +273,7 @@ def test_smooth_sweep_over_the_declared_range_and_back_is_the_cold_solution():
     assert knee.get("tibia.adduction") == pytest.approx(cold.q[1], abs=1e-5)
 
 
-def test_vectorized_real_access_matches_the_per_variable_getters():
+def test_vectorized_real_access_matches_the_per_variable_getters(default_model):
     knee = Slave().init(**{"knee.flexion": 20 * DEG, "quadriceps.force": 150.0})
     assert knee.s.do_step(0.0, H) is True
     s = knee.s
@@ -295,7 +295,7 @@ def test_vectorized_real_access_matches_the_per_variable_getters():
     s.set_real([knee.vr["knee.flexion"]], [21 * DEG])   # pythonfmu's generic path set it before refusing the output
     # outputs written by the step are the API's, in value-reference order
     assert s.do_step(H, H) is True
-    model = load_model(None)
+    model = default_model
     state = kstate.KneeState()
     state.step(model, (20 * DEG, 150.0), 0.0)
     state.step(model, (20 * DEG, 150.0), H)

@@ -53,10 +53,10 @@ def run(state, model, ks, phase=0.0):
     return out
 
 
-def test_packed_holds_parameters_only_and_solves_never_write_it(mobile):
+def test_packed_holds_parameters_only_and_solves_never_write_it(mobile, surface_model):
     assert not set(Packed._fields) & {"cand", "cand_ref", "cand_data", "cell_slope", "men_cand", "men_key", "men_ref"}
     assert set(Data._fields) == {"cand", "cand_ref", "cand_data", "cell_slope", "men_shift", "men_cand", "men_key", "men_ref"}
-    for model in (mobile, load_model(SURFACE)):
+    for model in (mobile, surface_model):
         m = pack(model)
         before = [np.array(x, copy=True) if isinstance(x, np.ndarray) else x for x in m]
         state = KneeState()
@@ -76,10 +76,10 @@ def test_the_mobile_menisci_move_and_their_displacement_is_the_states(mobile):
     assert np.all(make_data(pack(mobile)).men_shift == 0.0)
 
 
-@pytest.mark.parametrize("path", [MOBILE, SURFACE], ids=["mobile", "surface"])
-def test_two_states_on_one_model_do_not_see_each_other(path):
+@pytest.mark.parametrize("which", ["mobile", "surface_model"], ids=["mobile", "surface"])
+def test_two_states_on_one_model_do_not_see_each_other(which, request):
     """Interleaved steps of two KneeStates on one model (one Packed) give, bit for bit, what each gives alone."""
-    model = load_model(path)
+    model = request.getfixturevalue(which)    # models/meniscus_mobile_knee.toml, models/surface_knee.toml
     ks = range(8)
     alone_a = run(KneeState(), model, ks)
     alone_b = run(KneeState(), model, ks, phase=2.0)

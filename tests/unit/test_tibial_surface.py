@@ -135,9 +135,12 @@ def test_culling_changes_nothing(surface_model):
         depth = contact.face_depths(surface_model, q)
         np.testing.assert_array_equal(active, np.nonzero(depth > 0)[0])
         # bound test alone: the faces it lets through include every contact face, and it rejects most faces
-        ft = [oracle.to_tibia(oracle.pose(m, q.astype(complex)).R, *(c - (m.knee_centre + q[3:6]))) for c in m.face_centre]
-        culled_total += sum(t[1].real - (m.surf_bound[ci, 0] + m.surf_bound[ci, 1] * t[0].real + m.surf_bound[ci, 2] * t[2].real)
-                            > m.surf_bound[ci, 3] for t, ci in zip(ft, m.face_comp))
+        # every face centre in the tibia frame, R^T r as oracle.to_tibia (R row-major), all faces at once
+        R = np.array(oracle.pose(m, q.astype(complex)).R).real
+        r = m.face_centre - (m.knee_centre + q[3:6])
+        tx, ty, tz = (r[:, 0] * R[i] + r[:, 1] * R[3 + i] + r[:, 2] * R[6 + i] for i in range(3))
+        b = m.surf_bound[m.face_comp]
+        culled_total += int(np.sum(ty - (b[:, 0] + b[:, 1] * tx + b[:, 2] * tz) > b[:, 3]))
         for quad in (0.0, 300.0):
             outs = []
             for faces in (active, every):
