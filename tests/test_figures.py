@@ -10,16 +10,14 @@ gait result is synthetic (two seconds of smooth signals with a stance/swing flag
 
 import re
 
-import matplotlib
 import numpy as np
 import pytest
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-from matplotlib.container import BarContainer  # noqa: E402
+from knee_fmu.core.constants import LIGAMENT_NAMES
+from knee_fmu.report.plotting import BUNDLE_GROUPS, bundle_style, pyplot
 
-from knee_fmu.core.constants import LIGAMENT_NAMES  # noqa: E402
-from knee_fmu.report.plotting import BUNDLE_GROUPS, bundle_style  # noqa: E402
+# matplotlib (about 1.5 s to import) is imported by the first test that draws, on the Agg backend (plotting.pyplot),
+# not when the suite is collected
 
 UNIT = re.compile(r"\((deg|mm|mm2|N|N\.m|BW|%|MPa|-|s)\)")
 SMALL_ANGLES = (0, 90)
@@ -50,7 +48,7 @@ def check_figure(fig, n_panels, legends=True, categorical=False):
         assert len(labels) == len(set(labels)), f"duplicate legend labels in {ax.get_title()!r}: {labels}"
         assert all(lab and not lab.startswith("_") and lab.lower() != "ligament" for lab in labels), labels
         out[ax.get_title()] = labels
-    plt.close(fig)
+    pyplot().close(fig)
     return out
 
 
@@ -79,7 +77,7 @@ def validation_figs(model, small_battery):
     figs = validation_figures(model, small_battery)
     yield figs
     for f in figs.values():
-        plt.close(f)
+        pyplot().close(f)
 
 
 def test_validation_figures(validation_figs):
@@ -127,10 +125,12 @@ def test_model_comparison_figure(model, small_battery):
 
 
 def test_passive_reference_colour_matched(validation_figs):
+    from matplotlib.colors import to_hex
+
     figs = validation_figs
     ax = _panels(figs["passive_flexion.png"])[0]
-    lines = {ln.get_label(): matplotlib.colors.to_hex(ln.get_color()) for ln in ax.get_lines()}
-    bars = {c.get_label(): matplotlib.colors.to_hex(c.lines[0].get_color()) for c in ax.containers}
+    lines = {ln.get_label(): to_hex(ln.get_color()) for ln in ax.get_lines()}
+    bars = {c.get_label(): to_hex(c.lines[0].get_color()) for c in ax.containers}
     assert bars[next(k for k in bars if k.startswith("reference adduction"))] == lines["model adduction"]
     assert bars[next(k for k in bars if k.startswith("reference internal"))] == lines["model internal rotation"]
     # legends sit below the axes, outside the data area (never over the bands)
@@ -186,7 +186,7 @@ def test_gait_figures():
     toe = [ln for ln in ax.get_lines() if ln.get_label().startswith("toe-off")]
     assert len(toe) == 1 and abs(toe[0].get_xdata()[0] - 62.0) < 0.5
     for f in list(figs.values()):
-        plt.close(f)
+        pyplot().close(f)
 
 
 def test_montecarlo_figures(model, small_battery):
@@ -211,7 +211,7 @@ def test_montecarlo_figures(model, small_battery):
     for name in ("mc_fig_s1_anterior_posterior.png", "mc_fig_s2_axial_rotation.png", "mc_fig_s3_ab_adduction.png"):
         axes = _panels(figs[name])
         assert all(ax.get_ylabel() == "Pearson r (-)" for ax in axes)
-        plt.close(figs[name])
+        pyplot().close(figs[name])
     check_figure(figs["mc_r_heatmap.png"], 1, legends=False, categorical=True)
     check_figure(figs["mc_laxity_bands.png"], 6, legends=False)
     pb = figs["mc_passive_bands.png"]
@@ -225,6 +225,8 @@ def test_montecarlo_figures(model, small_battery):
 
 
 def test_sobol_figure(tmp_path):
+    from matplotlib.container import BarContainer
+
     from knee_fmu.studies.execution import Runner, SampleStore, plan_execution
     from knee_fmu.studies.sobol import run_saltelli, sobol_figure, write_sobol_figure
     from tests.studies.helpers import ishigami_task
@@ -252,7 +254,7 @@ def test_sobol_figure(tmp_path):
         # error bars = the confidence half-widths
         err = [c.errorbar.lines[2][0].get_segments() for c in bars]
         assert np.allclose([s[1, 1] - s[0, 1] for s in err[1]], 2 * np.asarray(idx["ST_conf"][j]))
-    plt.close(fig)
+    pyplot().close(fig)
     assert write_sobol_figure(doc, tmp_path).name == "sobol_indices.png"
 
 
