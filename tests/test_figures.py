@@ -10,16 +10,14 @@ gait result is synthetic (two seconds of smooth signals with a stance/swing flag
 
 import re
 
-import matplotlib
 import numpy as np
 import pytest
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-from matplotlib.container import BarContainer  # noqa: E402
+from knee_fmu.core.constants import LIGAMENT_NAMES
+from knee_fmu.report.plotting import BUNDLE_GROUPS, bundle_style, pyplot
 
-from knee_fmu.core.constants import LIGAMENT_NAMES  # noqa: E402
-from knee_fmu.report.plotting import BUNDLE_GROUPS, bundle_style  # noqa: E402
+# matplotlib (about 1.5 s to import) is imported by the first test that draws, on the Agg backend (plotting.pyplot),
+# not when the suite is collected
 
 UNIT = re.compile(r"\((deg|mm|mm2|N|N\.m|BW|%|MPa|-|s)\)")
 SMALL_ANGLES = (0, 90)
@@ -50,7 +48,7 @@ def check_figure(fig, n_panels, legends=True, categorical=False):
         assert len(labels) == len(set(labels)), f"duplicate legend labels in {ax.get_title()!r}: {labels}"
         assert all(lab and not lab.startswith("_") and lab.lower() != "ligament" for lab in labels), labels
         out[ax.get_title()] = labels
-    plt.close(fig)
+    pyplot().close(fig)
     return out
 
 
@@ -71,10 +69,19 @@ def test_bundle_styles_are_distinct_and_grouped():
         assert len({bundle_style(n)["color"] for n in names}) == len(names)
 
 
-def test_validation_figures(model, small_battery):
+@pytest.fixture(scope="module")
+def validation_figs(model, small_battery):
+    """validation_figures of the small battery, rendered once for the tests that only read them."""
     from knee_fmu.report.validation import validation_figures
 
     figs = validation_figures(model, small_battery)
+    yield figs
+    for f in figs.values():
+        pyplot().close(f)
+
+
+def test_validation_figures(validation_figs):
+    figs = validation_figs
     assert set(figs) == {"passive_flexion.png", "passive_contact_profile.png", "passive_strain.png", "laxity.png"}
     pf = check_figure(figs["passive_flexion.png"], 3)
     rot = pf["passive secondary rotations"]
@@ -117,20 +124,18 @@ def test_model_comparison_figure(model, small_battery):
     assert any("cadaver" in lab for lab in labels["mean contact pressure"])
 
 
-def test_passive_reference_colour_matched(model, small_battery):
-    from knee_fmu.report.validation import validation_figures
+def test_passive_reference_colour_matched(validation_figs):
+    from matplotlib.colors import to_hex
 
-    figs = validation_figures(model, small_battery)
+    figs = validation_figs
     ax = _panels(figs["passive_flexion.png"])[0]
-    lines = {ln.get_label(): matplotlib.colors.to_hex(ln.get_color()) for ln in ax.get_lines()}
-    bars = {c.get_label(): matplotlib.colors.to_hex(c.lines[0].get_color()) for c in ax.containers}
+    lines = {ln.get_label(): to_hex(ln.get_color()) for ln in ax.get_lines()}
+    bars = {c.get_label(): to_hex(c.lines[0].get_color()) for c in ax.containers}
     assert bars[next(k for k in bars if k.startswith("reference adduction"))] == lines["model adduction"]
     assert bars[next(k for k in bars if k.startswith("reference internal"))] == lines["model internal rotation"]
     # legends sit below the axes, outside the data area (never over the bands)
     for a in _panels(figs["laxity.png"]):
         assert a.get_legend().get_bbox_to_anchor().y1 < a.bbox.y0 + 1
-    for f in figs.values():
-        plt.close(f)
 
 
 def _gait_result(n=400):
@@ -169,19 +174,19 @@ def test_gait_figures():
     shown = [lab for labels in ligs.values() for lab in labels if lab in LIGAMENT_NAMES]
     assert sorted(shown) == sorted(LIGAMENT_NAMES)          # every bundle named once, none "ligament"
     assert all(any(lab.startswith("toe-off") for lab in labels) for labels in ligs.values())
+    # (a figure closed by check_figure keeps its axes and artists: the checks below read the same figures)
     kin = check_figure(figs["secondary_kinematics.png"], 2)
-    ylabels = [ax.get_ylabel() for ax in _panels(gait_figures(_gait_result(), 77.5)["secondary_kinematics.png"])]
+    ylabels = [ax.get_ylabel() for ax in _panels(figs["secondary_kinematics.png"])]
     assert ylabels == ["rotation (deg)", "translation (mm)"], (ylabels, kin)
-    figs2 = gait_figures(_gait_result(), 77.5)
-    q_axes = _panels(figs2["quadriceps_force.png"])
+    q_axes = _panels(figs["quadriceps_force.png"])
     assert [ax.get_ylabel() for ax in q_axes] == ["force (N)", "moment (N.m)"]
-    check_figure(figs2["quadriceps_force.png"], 2)
+    check_figure(figs["quadriceps_force.png"], 2)
     # toe-off at the stance flag's 1 -> 0 (62 % of the cycle)
-    ax = _panels(figs2["contact_bw.png"])[0]
+    ax = _panels(figs["contact_bw.png"])[0]
     toe = [ln for ln in ax.get_lines() if ln.get_label().startswith("toe-off")]
     assert len(toe) == 1 and abs(toe[0].get_xdata()[0] - 62.0) < 0.5
-    for f in list(figs2.values()):
-        plt.close(f)
+    for f in list(figs.values()):
+        pyplot().close(f)
 
 
 def test_montecarlo_figures(model, small_battery):
@@ -206,7 +211,7 @@ def test_montecarlo_figures(model, small_battery):
     for name in ("mc_fig_s1_anterior_posterior.png", "mc_fig_s2_axial_rotation.png", "mc_fig_s3_ab_adduction.png"):
         axes = _panels(figs[name])
         assert all(ax.get_ylabel() == "Pearson r (-)" for ax in axes)
-        plt.close(figs[name])
+        pyplot().close(figs[name])
     check_figure(figs["mc_r_heatmap.png"], 1, legends=False, categorical=True)
     check_figure(figs["mc_laxity_bands.png"], 6, legends=False)
     pb = figs["mc_passive_bands.png"]
@@ -220,6 +225,8 @@ def test_montecarlo_figures(model, small_battery):
 
 
 def test_sobol_figure(tmp_path):
+    from matplotlib.container import BarContainer
+
     from knee_fmu.studies.execution import Runner, SampleStore, plan_execution
     from knee_fmu.studies.sobol import run_saltelli, sobol_figure, write_sobol_figure
     from tests.studies.helpers import ishigami_task
@@ -247,7 +254,7 @@ def test_sobol_figure(tmp_path):
         # error bars = the confidence half-widths
         err = [c.errorbar.lines[2][0].get_segments() for c in bars]
         assert np.allclose([s[1, 1] - s[0, 1] for s in err[1]], 2 * np.asarray(idx["ST_conf"][j]))
-    plt.close(fig)
+    pyplot().close(fig)
     assert write_sobol_figure(doc, tmp_path).name == "sobol_indices.png"
 
 
