@@ -19,7 +19,8 @@ DEFAULT_QUADRICEPS_TONE = None  # None = the model file's quadriceps.tone (20 N 
 _LAZY = {
     **dict.fromkeys(("EquilibriumError", "EquilibriumResult", "Status", "TibiaLoad", "check_jacobian",
                      "extrapolated_start", "residual_and_jacobian", "solve_equilibrium"), ".solve.equilibrium"),
-    **dict.fromkeys(("KneeModel", "ModelValidationError", "default_model_path", "load_model"), ".model.loader"),
+    **dict.fromkeys(("KneeModel", "default_model_path", "load_model"), ".model.loader"),
+    "ModelValidationError": ".model.schema",
     **dict.fromkeys(("KneeState", "KneeInputs", "PlausibilityLimits", "INPUT_LIMITS"), ".solve.state"),
     "fmu_outputs": ".solve.outputs",
 }

@@ -90,7 +90,7 @@ def check_in_file(path, option, what="file"):
 
 def user_errors() -> tuple:
     """Exception types reported as ``knee-fmu: error: ...`` (exit status 2) instead of a traceback."""
-    from ..model.loader import ModelValidationError
+    from ..model.schema import ModelValidationError
     from ..solve.equilibrium import EquilibriumError  # only imported once something failed
 
     return (KneeFmuError, ModelValidationError, EquilibriumError, ValueError, OSError)

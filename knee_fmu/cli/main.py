@@ -112,7 +112,8 @@ def kernel_stage(models, label="knee-fmu"):
 
 
 def cmd_validate(args):
-    from ..model.loader import check_battery_range, load_model
+    from ..model.loader import load_model
+    from ..model.schema import check_battery_range
     from ..report.validation import stiffness_time, summary_lines, write_validation
     from ..solve.protocols import run_battery
     from .outdir import check_out, staged

@@ -154,7 +154,7 @@ def _interrupted(args, mode, store):
 def _study_inputs(model, args):
     """Checks of a study's inputs that need the model, before --out is touched: the battery's flexion range, the
     parameter and outcome names."""
-    from ..model.loader import check_battery_range
+    from ..model.schema import check_battery_range
     from ..studies.parameters import check_parameters
 
     check_battery_range(model)

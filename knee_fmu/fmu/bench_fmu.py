@@ -134,7 +134,7 @@ class _Layers:
     """
 
     def __init__(self, model, first):
-        from ..model.loader import pack
+        from ..model.packed import pack
         from .knee_slave import REAL_OUTPUTS, KneeModel
 
         self.slave = slave = KneeModel(instance_name="layers")

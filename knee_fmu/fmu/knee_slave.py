@@ -50,9 +50,9 @@ from pythonfmu.enums import Fmi2Status
 
 knee = import_module("..", __package__)  # the knee_fmu package (or its renamed copy in an FMU)
 kstate = import_module("..solve.state", __package__)
-_pack = import_module("..model.loader", __package__).pack
+_pack = import_module("..model.packed", __package__).pack
 _outputs_mod = import_module("..solve.outputs", __package__)
-PARAMETER_LIMITS = import_module("..model.loader", __package__).PARAMETER_LIMITS
+PARAMETER_LIMITS = import_module("..model.schema", __package__).PARAMETER_LIMITS
 _errors = import_module("..core.errors", __package__)
 KneeFmuError, InputError = _errors.KneeFmuError, _errors.InputError
 

@@ -33,7 +33,7 @@ from ..mechanics.assembly import (
 from ..mechanics.data import make_data
 from ..mechanics.kinematics import PATELLA
 from ..model.bundle_paths import packed_bundle_lengths, packed_wrap_clearance, reference_pose
-from ..model.loader import pack
+from ..model.packed import pack
 
 FREE = np.arange(1, 7)          # indices of the coordinates solved for (flexion is prescribed)
 N_COORD = 7

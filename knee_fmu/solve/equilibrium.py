@@ -26,7 +26,7 @@ from ..mechanics.assembly import LIG_LENGTH, LIG_STRAIN, LIG_TENSION, MISC_FORCE
 from ..mechanics.data import make_data
 from ..mechanics.kinematics import TIBIA
 from ..mechanics.newton import CONVERGED, is_converged, weighted_merit
-from ..model.loader import pack
+from ..model.packed import pack
 from .elements import FREE, N_COORD, bundle_lengths, compartments, extensor_moment_arm, patellar_tendon_indices
 
 ROTATIONAL = np.array([True, True, False, False, False, False])   # over FREE: adduction, internal_rotation

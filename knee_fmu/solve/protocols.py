@@ -121,7 +121,7 @@ def run_battery(model, quadriceps_force=None, progress=None) -> Battery:
     """Passive flexion 0-100 deg and the six laxity cases at 0-90 deg; returns the report rows.
 
     Raises ModelValidationError when the model's flexion range does not cover 0-90 deg (model.check_battery_range)."""
-    from ..model.loader import check_battery_range
+    from ..model.schema import check_battery_range
 
     check_battery_range(model)
     passive = passive_flexion(model, quadriceps_force=quadriceps_force, progress=progress)

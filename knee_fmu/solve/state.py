@@ -52,7 +52,7 @@ from ..core.jit import njit
 from ..mechanics import newton as _newton_kernel
 from ..mechanics.assembly import CON_PEAK, LIG_STRAIN
 from ..mechanics.data import make_data
-from ..model.loader import pack
+from ..model.packed import pack
 from .equilibrium import (
     MOMENT_WEIGHT,
     NO_LOAD,

@@ -53,7 +53,7 @@ def compiled_solve_times(model, n_steps=300, passes=3):
     """Seconds per call of the compiled Newton (mechanics.newton.newton) over :func:`compiled_sweep`, every pass."""
     from ..mechanics.data import make_data
     from ..mechanics.newton import newton
-    from ..model.loader import pack
+    from ..model.packed import pack
     from ..solve.equilibrium import MOMENT_WEIGHT, STEP_LIMIT
 
     m, zero, solves = pack(model), np.zeros(3), compiled_sweep(model, n_steps)

@@ -21,7 +21,7 @@ pytest.importorskip("pythonfmu")
 import knee_fmu.solve.state as kstate  # noqa: E402
 from knee_fmu import EquilibriumError, load_model  # noqa: E402
 from knee_fmu.fmu.knee_slave import REAL_OUTPUTS, KneeModel  # noqa: E402
-from knee_fmu.model.loader import PARAMETER_LIMITS  # noqa: E402
+from knee_fmu.model.schema import PARAMETER_LIMITS  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
 H = 1e-3

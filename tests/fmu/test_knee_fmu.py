@@ -18,7 +18,7 @@ from fmpy import simulate_fmu  # noqa: E402
 from fmpy.validation import validate_fmu  # noqa: E402
 
 import knee_fmu  # noqa: E402
-from knee_fmu.model.loader import PARAMETER_LIMITS  # noqa: E402
+from knee_fmu.model.schema import PARAMETER_LIMITS  # noqa: E402
 from knee_fmu.solve.state import INPUT_LIMITS, KneeState, accepted_flexion_range  # noqa: E402
 
 pytestmark = [pytest.mark.fmu, pytest.mark.integration]

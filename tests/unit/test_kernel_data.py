@@ -17,7 +17,7 @@ import pytest
 
 from knee_fmu import load_model
 from knee_fmu.mechanics.data import Data, make_data
-from knee_fmu.model.loader import Packed, pack
+from knee_fmu.model.packed import Packed, pack
 from knee_fmu.solve.equilibrium import TibiaLoad
 from knee_fmu.solve.state import KneeInputs, KneeState
 

@@ -12,7 +12,9 @@ from knee_fmu.mechanics import meniscus as mn
 from knee_fmu.mechanics.contact import contact_faces
 from knee_fmu.mechanics.data import make_data
 from knee_fmu.mechanics.kinematics import tibia_pose
-from knee_fmu.model.loader import ModelValidationError, load_model, pack
+from knee_fmu.model.loader import load_model
+from knee_fmu.model.packed import pack
+from knee_fmu.model.schema import ModelValidationError
 from knee_fmu.solve.equilibrium import TibiaLoad, check_jacobian, potential_energies, solve_equilibrium
 from tests.oracle import complex_oracle as oracle
 

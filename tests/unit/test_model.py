@@ -113,7 +113,8 @@ def test_unknown_keys_are_named_with_the_nearest_valid_one(tmp_path):
 
 
 def test_every_bundled_model_file_uses_known_keys_only():
-    from knee_fmu.model.loader import tomllib, unknown_key_problems
+    from knee_fmu.model.loader import tomllib
+    from knee_fmu.model.schema import unknown_key_problems
 
     for path in sorted(default_model_path().parent.glob("*_knee.toml")):
         assert unknown_key_problems(tomllib.loads(path.read_text())) == [], path.name
@@ -128,7 +129,7 @@ def test_flexion_range_must_be_ordered_around_extension(tmp_path, flexion_range)
 
 def test_a_flexion_range_short_of_the_battery_is_refused_by_it(tmp_path):
     """[-10, 60] is a valid model (the FMU accepts 60 deg at most) but the battery's laxity tests reach 90 deg."""
-    from knee_fmu.model.loader import check_battery_range
+    from knee_fmu.model.schema import check_battery_range
     from knee_fmu.solve.protocols import run_battery
 
     text = re.sub(r"flexion_range_deg = \[.*\]", "flexion_range_deg = [-10, 60]", default_model_path().read_text())
@@ -140,7 +141,7 @@ def test_a_flexion_range_short_of_the_battery_is_refused_by_it(tmp_path):
 
 
 def test_values_are_shown_as_written():
-    from knee_fmu.model.loader import shown
+    from knee_fmu.model.schema import shown
 
     assert shown(np.float64("nan")) == "nan" and shown(float("inf")) == "inf" and shown(np.float64(-5.0)) == "-5.0"
     assert shown([100, -10]) == "[100, -10]" and shown(np.array([1.5, 2.0])) == "[1.5, 2.0]" and shown("rim") == '"rim"'

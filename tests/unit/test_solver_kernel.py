@@ -12,7 +12,7 @@ from knee_fmu.mechanics.data import make_data
 from knee_fmu.mechanics.kinematics import patella_pose, tibia_pose
 from knee_fmu.mechanics.ligaments import bundle_path
 from knee_fmu.mechanics.newton import newton
-from knee_fmu.model.loader import pack
+from knee_fmu.model.packed import pack
 from knee_fmu.solve import elements as contact
 from knee_fmu.solve.equilibrium import MOMENT_WEIGHT, STEP_LIMIT, TibiaLoad, solve_equilibrium
 from tests.oracle import complex_oracle as oracle

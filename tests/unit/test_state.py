@@ -8,7 +8,7 @@ import pytest
 
 from knee_fmu import EquilibriumError, TibiaLoad, solve_equilibrium
 from knee_fmu.core.errors import InputError
-from knee_fmu.model.loader import pack
+from knee_fmu.model.packed import pack
 from knee_fmu.solve.outputs import fmu_outputs, output_layout, output_names
 from knee_fmu.solve.state import (
     H_HAS_Q,

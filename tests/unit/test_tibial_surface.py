@@ -11,7 +11,10 @@ from knee_fmu import load_model
 from knee_fmu.mechanics import assembly
 from knee_fmu.mechanics.contact import active_faces, active_surface_faces, contact_faces, surface_heights
 from knee_fmu.mechanics.data import make_data
-from knee_fmu.model.loader import ModelValidationError, default_model_path, pack, surface_cells, surface_nodes
+from knee_fmu.model.loader import default_model_path
+from knee_fmu.model.packed import pack
+from knee_fmu.model.schema import ModelValidationError
+from knee_fmu.model.surfaces import surface_cells, surface_nodes
 from knee_fmu.solve import elements as contact
 from knee_fmu.solve.equilibrium import check_jacobian, element_results, potential_energies, residual, residual_and_jacobian, solve_equilibrium
 from tests.oracle import complex_oracle as oracle
