@@ -168,14 +168,14 @@ def load_model(path=None, femur_surface=None) -> KneeModel:
     fields = _read_model_table(r, data, path)
     mesh = read_femur_surface(r, r.table(data, "femur_surface"), path, femur_surface)
     tibia = read_tibia(r, data, path)
-    k_cart = r.get(r.table(data, "contact"), "cartilage_stiffness", "contact", lo=1e8, hi=1e14, unit="N/m3")
+    fields["cartilage_stiffness"] = r.get(r.table(data, "contact"), "cartilage_stiffness", "contact", lo=1e8, hi=1e14, unit="N/m3")
     meniscus = read_meniscus(r, data)
     wraps = _read_wrap_spheres(r, data)
     by_name = _read_ligaments(r, data, wraps[0])
     fields.update(_read_patella(r, data))
     if r.problems:
         raise ModelValidationError(path, r.problems)
-    fields.update(_surface_fields(path, r, faces_by_compartment(mesh), fields["knee_centre"], tibia, meniscus), cartilage_stiffness=k_cart)
+    fields.update(_surface_fields(path, r, faces_by_compartment(mesh), fields["knee_centre"], tibia, meniscus))
     model = _assemble(path, fields, wraps, by_name)
     return _with_slack_lengths(path, r, model, by_name, wraps[0])
 
