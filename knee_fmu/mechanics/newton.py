@@ -9,7 +9,13 @@ from .assembly import N_CON_COLS, N_LIG_COLS, N_MISC, evaluate, faces_and_moment
 
 # statuses, shared with knee_fmu.solve.equilibrium.Status
 CONVERGED, MAX_ITERATIONS, LINE_SEARCH_FAILED, NON_FINITE = 0, 1, 2, 3
-WITH_TRIAL_JACOBIAN = False    # line-search trials: residual (and records) only, the Jacobian once a trial is accepted and not converged
+# Line-search trials: the first (full-length) trial is evaluated with its Jacobian in the same pass when the iteration
+# is not expected to stop there, i.e. when its start's residual exceeds TRIAL_JACOBIAN_SCALE tolerances in some
+# coordinate (Newton's quadratic rate: from closer starts the step usually converges); else residual (and records)
+# only, and the Jacobian in a second pass once such a trial is accepted and not converged. The choice changes no
+# number (the residual and records of a pass do not depend on whether it also forms the Jacobian), only which pass
+# pays: a Jacobian costs about a third more than a residual alone (default model), a second pass a whole one.
+TRIAL_JACOBIAN_SCALE = 500.0
 
 
 @njit
@@ -28,6 +34,15 @@ def is_converged(r, tol, mtol):
         if abs(r[i]) > (mtol if i < 2 else tol):
             return False
     return True
+
+
+@njit
+def tolerance_scale(r, tol, mtol):
+    """Largest |r_i| in units of its tolerance (mtol for the two moments, tol for the rest)."""
+    worst = 0.0
+    for i in range(6):
+        worst = max(worst, abs(r[i]) / (mtol if i < 2 else tol))
+    return worst
 
 
 @njit
@@ -77,13 +92,16 @@ def newton(m, d, q0, quad_force, load_f, load_m, tol, mtol, max_iter, step_limit
         m0 = weighted_merit(r, moment_weight)
         alpha = scale
         accepted = False
-        for _ in range(10):
+        # the first trial's Jacobian with its residual when the step is not expected to converge (TRIAL_JACOBIAN_SCALE)
+        with_jacobian = tolerance_scale(r, tol, mtol) > TRIAL_JACOBIAN_SCALE and it + 1 < max_iter
+        for trial_k in range(10):
             trial = q.copy()
             for i in range(6):
                 trial[1 + i] += alpha * dx[i]
             at, mt = faces_and_moments(m, d, trial)
             lt, ct, mct = new_records(m)
-            rt, jt = evaluate(m, d, trial, quad_force, load_f, load_m, at, mt, WITH_TRIAL_JACOBIAN, lt, ct, mct)
+            trial_jacobian = with_jacobian and trial_k == 0
+            rt, jt = evaluate(m, d, trial, quad_force, load_f, load_m, at, mt, trial_jacobian, lt, ct, mct)
             if np.all(np.isfinite(rt)) and weighted_merit(rt, moment_weight) < (1.0 - 1e-4 * alpha / scale) * m0:
                 accepted = True
                 break
@@ -94,7 +112,7 @@ def newton(m, d, q0, quad_force, load_f, load_m, tol, mtol, max_iter, step_limit
                 lig, con, misc = new_records(m)
                 evaluate(m, d, q, quad_force, load_f, load_m, active, moments, False, lig, con, misc)
             return q, r, it, LINE_SEARCH_FAILED, lig, con, misc
-        if not WITH_TRIAL_JACOBIAN and np.all(np.isfinite(rt)) and not is_converged(rt, tol, mtol) and it < max_iter:
+        if not trial_jacobian and np.all(np.isfinite(rt)) and not is_converged(rt, tol, mtol) and it < max_iter:
             jt = evaluate(m, d, trial, quad_force, load_f, load_m, at, mt, True, np.empty((0, N_LIG_COLS)), np.empty((0, N_CON_COLS)),
                           np.empty(0))[1]
         q, r, jac, lig, con, misc, active, moments = trial, rt, jt, lt, ct, mct, at, mt
