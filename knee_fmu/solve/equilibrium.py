@@ -306,8 +306,8 @@ CHORD_MERIT_FACTOR = 0.0625
 def warm_newton(m, d, q0, quad_force, load_f, load_m, tol, mtol, max_iter, step_limit, moment_weight):
     """Newton from a warm start that reuses the start's Jacobian: mechanics.newton.newton's arguments and returns.
 
-    The residual, Jacobian and element records at q0 in one pass (assembly.residual_jacobian): converged there,
-    q0 is the solution (no step). Else the Newton step from q0 (step-limited, accepted as newton's first trial is),
+    The residual and Jacobian at q0 in one pass (assembly.evaluate, no records): converged there, q0 is the solution
+    (no step; its records in a second pass). Else the Newton step from q0 (step-limited, accepted as newton's first trial is),
     then up to MAX_CHORD_STEPS - 1 chord steps with the same Jacobian, each accepted only when it reduces the
     weighted squared residual by CHORD_MERIT_FACTOR. A warm start is close: the first step leaves a residual a
     little above the tolerance about one time in four, and one chord step (a residual pass, no Jacobian) takes it
@@ -315,10 +315,16 @@ def warm_newton(m, d, q0, quad_force, load_f, load_m, tol, mtol, max_iter, step_
     newton (damped, a fresh Jacobian per step) from the last accepted iterate, its iterations added to these.
     A converged result is an equilibrium to tol / mtol as newton's is (the residual is evaluated at the result).
     """
-    r, jac, lig, con, misc = residual_jacobian(m, d, q0, quad_force, load_f, load_m, True)
+    # the start's residual and Jacobian without the element records (a warm start is rarely the solution: they are
+    # formed only when it is)
+    active, moments = assembly.faces_and_moments(m, d, q0)
+    r, jac = assembly.evaluate(m, d, q0, quad_force, load_f, load_m, active, moments, True, np.empty((0, assembly.N_LIG_COLS)),
+                               np.empty((0, assembly.N_CON_COLS)), np.empty(0))
     q, it = q0, 0
     if np.all(np.isfinite(r)) and np.all(np.isfinite(jac)):
         if is_converged(r, tol, mtol):
+            lig, con, misc = newton.new_records(m)
+            assembly.evaluate(m, d, q0, quad_force, load_f, load_m, active, moments, False, lig, con, misc)
             return q0.copy(), r, 0, CONVERGED, lig, con, misc
         if abs(np.linalg.det(jac)) >= 1e-300:
             merit = weighted_merit(r, moment_weight)
