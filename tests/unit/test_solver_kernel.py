@@ -11,7 +11,7 @@ from knee_fmu.mechanics import contact as kc
 from knee_fmu.mechanics.data import make_data
 from knee_fmu.mechanics.kinematics import patella_pose, tibia_pose
 from knee_fmu.mechanics.ligaments import bundle_path
-from knee_fmu.mechanics.newton import newton
+from knee_fmu.mechanics.newton import TRIAL_JACOBIAN_SCALE, newton
 from knee_fmu.model.loader import pack
 from knee_fmu.solve import elements as contact
 from knee_fmu.solve.equilibrium import MOMENT_WEIGHT, STEP_LIMIT, TibiaLoad, solve_equilibrium
@@ -173,6 +173,25 @@ def test_newton_does_not_depend_on_the_candidate_cache(model):
     for a, b, c in zip(cold, warm, moved):
         np.testing.assert_array_equal(a, b)
         np.testing.assert_array_equal(a, c)
+
+
+def test_newton_returns_the_residual_and_records_of_its_solution(model):
+    """From a far start (residuals far above TRIAL_JACOBIAN_SCALE tolerances: the line search's first trials form their
+    Jacobian in the same pass) the returned residual and records are those of a fresh evaluation at the returned q,
+    bit for bit."""
+    m = pack(model)
+    d = make_data(m)
+    q0 = solve_equilibrium(model, np.radians(40.0), 200.0).q
+    start = q0 + np.array([0.0, 0.02, -0.04, 2e-3, -1e-3, 2e-3, 4e-3])
+    load_f, load_m = np.array([30.0, 0.0, 0.0]), np.zeros(3)
+    r0 = assembly.residual_jacobian(m, d, start, 200.0, load_f, load_m, False)[0]
+    assert np.max(np.abs(r0) / np.array([1e-4, 1e-4, 1e-3, 1e-3, 1e-3, 1e-3])) > TRIAL_JACOBIAN_SCALE
+    q, r, it, status, lig, con, misc = newton(m, d, start, 200.0, load_f, load_m, 1e-3, 1e-4, 100, STEP_LIMIT, MOMENT_WEIGHT)
+    assert status == 0 and it >= 2
+    fresh = assembly.residual_jacobian(m, d, q, 200.0, load_f, load_m, True)
+    np.testing.assert_array_equal(r, fresh[0])
+    for a, b in zip((lig, con, misc), fresh[2:]):
+        np.testing.assert_array_equal(a, b)
 
 
 def test_solve_with_load_converges_to_a_zero_residual(model):
