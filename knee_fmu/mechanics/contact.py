@@ -6,7 +6,7 @@ normal, as in Simbody's elastic foundation; its energy is k A d^2 / 2. Two surfa
 
 - plateau planes (tibia frame, n . x = offset, n superior): d = offset - n . x;
 - a height field y = h(x, z) per compartment (tibia frame): bicubic Hermite cells through the grid
-  nodes with node slopes from finite differences (power coefficients per cell, model.surface_cells), so the surface and its normal are continuous (C1)
+  nodes with node slopes from finite differences (power coefficients per cell, model.surfaces.surface_cells), so the surface and its normal are continuous (C1)
   and so is the contact force (Newton converges; a bilinear field's normal jumps at cell edges).
   d = c (h(t_x, t_z) - t_y) at the face centre t: the vertical depth times the cosine c of the
   compartment's mean-plane tilt, i.e. the depth along that plane's normal (exactly the plane law
@@ -474,7 +474,7 @@ def surface_depth(m, ci, t):
 @njit
 def surface_heights(hn, origin, step, comp, xz):
     """Heights (n,) m of the surface of compartment comp[k] at the tibia-frame points xz (n, 2) (NaN over no data);
-    hn: the cells' coefficients (model.surface_cells)."""
+    hn: the cells' coefficients (model.surfaces.surface_cells)."""
     out = np.full(xz.shape[0], np.nan)
     inv = 1.0 / step
     for k in range(xz.shape[0]):

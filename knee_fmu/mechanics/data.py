@@ -52,7 +52,7 @@ def make_data(m, men_shift=None) -> Data:
 
 
 def _check_data_type(d):
-    """One numba type for every Data (as model._check_packed_type): typed once, not at every kernel call."""
+    """One numba type for every Data (as model.packed._check_packed_type): typed once, not at every kernel call."""
     import numba
     from numba.core import types
     from numba.extending import typeof_impl
