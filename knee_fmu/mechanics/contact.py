@@ -6,8 +6,8 @@ normal, as in Simbody's elastic foundation; its energy is k A d^2 / 2. Two surfa
 
 - plateau planes (tibia frame, n . x = offset, n superior): d = offset - n . x;
 - a height field y = h(x, z) per compartment (tibia frame): bicubic Hermite cells through the grid
-  nodes with node slopes from finite differences (power coefficients per cell, model.surfaces.surface_cells), so the surface and its normal are continuous (C1)
-  and so is the contact force (Newton converges; a bilinear field's normal jumps at cell edges).
+  nodes with node slopes from finite differences (power coefficients per cell, model.surfaces.surface_cells), so the
+  surface and its normal are continuous (C1) and so is the contact force (Newton converges; a bilinear field's normal jumps at cell edges).
   d = c (h(t_x, t_z) - t_y) at the face centre t: the vertical depth times the cosine c of the
   compartment's mean-plane tilt, i.e. the depth along that plane's normal (exactly the plane law
   on a flat field). The force on the femur is -k A d grad_t d = k A d c (-h_x, 1, -h_z), along the
