@@ -390,7 +390,7 @@ def solve_equilibrium(model, flexion, quadriceps_force=None, load=None, warm_sta
         data: the kernels' data of the solve sequence (a KneeState's own); None: one of the model's for this solve, the
             mobile menisci starting at rest (:func:`solve_data`).
         reuse_jacobian: start the solve from ``warm_start`` with :func:`warm_newton` (chord steps on the start's
-            Jacobian; what knee_fmu.state's warm step does); the result is an equilibrium to the same tolerances.
+            Jacobian; what knee_fmu.solve.state's warm step does); the result is an equilibrium to the same tolerances.
     Raises:
         ValueError: a bad input (names the field and allowed range).
         EquilibriumError: no convergence, with the residual and the last iterate.
@@ -404,7 +404,7 @@ def solve(model, flexion, quadriceps_force=None, load=None, warm_start=None,
     """As :func:`solve_equilibrium` (same arguments and errors), the solution as the kernel's arrays.
 
     reuse_jacobian: the solve from ``warm_start`` begins with :func:`warm_newton` (the start's Jacobian reused for
-    chord steps; the co-simulation's warm step, knee_fmu.state), not with the damped Newton."""
+    chord steps; the co-simulation's warm step, knee_fmu.solve.state), not with the damped Newton."""
     with solve_data(model, data) as d:
         return _solve(model, flexion, quadriceps_force, load, warm_start, tolerance, moment_tolerance, max_iterations, d,
                       reuse_jacobian and warm_start is not None)

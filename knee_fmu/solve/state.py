@@ -9,7 +9,7 @@ the inputs of the last accepted solve) and decides how to start it:
    steps: quadratically over the last three when the steps are uniform
    (``predictor="quadratic"``, the default), else linearly over the last two
    (flexion jumps up to ``flexion_substep`` only), solved by
-   :func:`~knee_fmu.equilibrium.warm_newton` (the start's Jacobian reused for chord steps);
+   :func:`~knee_fmu.solve.equilibrium.warm_newton` (the start's Jacobian reused for chord steps);
 2. **continuation** from the last accepted state: flexion, quadriceps force
    and tibia load ramped linearly from the last accepted inputs to the new
    ones in sub-steps of at most ``flexion_substep`` of flexion, each solve
