@@ -27,13 +27,29 @@ import numpy as np
 
 from ..core.constants import GRAVITY
 
-#: EMG on-periods (% gait cycle, 0 = heel strike) of normal walking, approximate: the main bursts of the muscle timing
-#: charts of Perry & Burnfield 2010, Gait Analysis: Normal and Pathological Function (2nd ed.), ch. 4-5 (hip, knee and
-#: ankle), rounded to whole per cent; for plotting beside the model, not a target it is fitted to.
+#: EMG on-periods (% gait cycle, 0 = heel strike) of normal walking, for plotting beside the model (not a target it is
+#: fitted to). Rounded to whole per cent. Where a statistical gait analysis (hundreds of strides per subject, onset and
+#: offset per stride) reports the muscle's main activation, the band follows it:
+#:   - vastii and hamstrings: vastus lateralis and medial hamstrings active together from terminal swing, 80-100 %, to
+#:     the next loading response, about 0-15 %, in about 90 % of 16315 strides of 30 young adults (Strazza et al. 2017,
+#:     Gait Posture 51:228, "Surface-EMG analysis for the quantification of thigh muscle dynamic co-contractions
+#:     during normal gait"); the vastii's terminal-swing-to-loading-response burst in every stride of 30 young women (a
+#:     statistical gait analysis of vastus medialis and lateralis, 2015, PubMed 26198265);
+#:   - gastrocnemius: lateral head from flat-foot contact to push-off in every stride (a second, final-swing burst in
+#:     about two strides of three, not shown), tibialis anterior ("dorsiflexors") from pre-swing to the next loading
+#:     response (Di Nardo, Ghetti & Fioretti 2013, J Electromyogr Kinesiol 23:1428), taken with the phase boundaries of Perry &
+#:     Burnfield 2010 (loading response 0-12 %, pre-swing 50-62 %) as 10-50 % and as 0-12 % plus 56-100 % (an onset
+#:     inside pre-swing);
+#:   - rectus femoris: around the stance-to-swing transition, pre-swing to initial swing (Di Nardo & Fioretti 2013,
+#:     J Electromyogr Kinesiol 23:56; its low-level terminal-swing-to-mid-stance activity, likely partly cross-talk, is
+#:     not shown).
+#: The rest (soleus and the other plantarflexors, pes anserinus, tensor fasciae latae, hip extensors and flexors) are
+#: the main bursts of the muscle timing charts of Perry & Burnfield 2010, Gait Analysis: Normal and Pathological
+#: Function (2nd ed.), ch. 4-5, as recalled: approximate, not checked against a statistical gait analysis.
 EMG_BANDS = {
-    "vastii": ((0, 15), (96, 100)),
+    "vastii": ((0, 15), (80, 100)),
     "rectus_femoris": ((57, 66),),
-    "hamstrings": ((0, 10), (82, 100)),
+    "hamstrings": ((0, 15), (80, 100)),
     "gastrocnemius": ((10, 50),),
     "plantarflexors": ((7, 53),),
     "dorsiflexors": ((0, 12), (56, 100)),
@@ -174,6 +190,49 @@ def muscle_forces_over_cycle(evaluator, samples: int = 200, moment_arm: float = 
     return out
 
 
+def in_band(phase, bands):
+    """Boolean mask of the phases (fraction of the cycle, 0-1) inside the on-bands (% gait cycle pairs, EMG_BANDS)."""
+    pct = 100.0 * np.asarray(phase, float)
+    mask = np.zeros(pct.shape, bool)
+    for lo, hi in bands:
+        mask |= (pct >= lo) & (pct <= hi)
+    return mask
+
+
+def emg_agreement(result: dict) -> dict:
+    """Per group with an EMG band: the share of its force impulse (integral of force over the cycle, uniform phase
+    samples) that falls inside its EMG on-bands, and the share of the cycle the bands cover (what a force constant over
+    the cycle would score). result: :func:`muscle_forces_over_cycle`'s. A group with no force gets share None."""
+    out = {}
+    for g, bands in EMG_BANDS.items():
+        if g not in result:
+            continue
+        f = np.asarray(result[g], float)
+        mask = in_band(result["phase"], bands)
+        total = float(f.sum())
+        out[g] = {"inside_share": float(f[mask].sum() / total) if total > 0.0 else None,
+                  "band_share": float(mask.mean()), "peak_N": float(f.max())}
+    return out
+
+
+def emg_table(results: dict) -> str:
+    """Markdown: per group, each trial's share of force inside its EMG bands (and the bands' share of the cycle)."""
+    groups = [g for g in EMG_BANDS if any(g in r for r in results.values())]
+    names = list(results)
+    agree = {n: emg_agreement(r) for n, r in results.items()}
+    lines = ["| group | EMG on (% cycle) | cycle share of the bands | " + " | ".join(f"{n}: force inside the bands" for n in names) + " |",
+             "|---|---|---|" + "---|" * len(names)]
+    for g in groups:
+        bands = ", ".join(f"{lo}-{hi}" for lo, hi in EMG_BANDS[g])
+        cells = []
+        for n in names:
+            a = agree[n].get(g)
+            cells.append("-" if a is None or a["inside_share"] is None else f"{a['inside_share']:.2f}")
+        share = next(a[g]["band_share"] for a in agree.values() if g in a)
+        lines.append(f"| {g.replace('_', ' ')} | {bands} | {share:.2f} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def plot_muscle_forces(trials: dict, path, body_weights: dict | None = None):
     """Figure: one column per trial (name -> :func:`muscle_forces_over_cycle` result), one row per FIGURE_GROUPS
     entry, force in body weights (body_weights: name -> N, else N) against % gait cycle, EMG on-bands shaded."""
@@ -200,7 +259,7 @@ def plot_muscle_forces(trials: dict, path, body_weights: dict | None = None):
                 ax.set_title(name, fontsize=9)
             ax.tick_params(labelsize=7)
         axes[-1, c].set_xlabel("% gait cycle", fontsize=8)
-    fig.suptitle("Static optimization, gait2392 muscle set\ngrey: EMG on (Perry & Burnfield 2010)", fontsize=8)
+    fig.suptitle("Static optimization, gait2392 muscle set\ngrey: EMG on-periods of normal walking (muscle_report.EMG_BANDS)", fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -263,9 +322,13 @@ def main(argv=None) -> int:
     m.add_argument("--body-mass", type=float, default=77.5, help="kg")
     m.add_argument("--height", type=float, default=1.76, help="m")
     m.add_argument("--activation-exponent", type=float, default=2.0)
+    m.add_argument("--source-model", default=None,
+                   help="the IK files' OpenSim model (gait2392, gait2354, rajagopal, jam): which column is knee flexion, and its sign")
+    m.add_argument("--knee-flexion-sign", type=float, choices=(-1.0, 1.0), default=None,
+                   help="sign of the IK files' knee column in flexion (instead of --source-model)")
     args = ap.parse_args(argv)
     if args.command == "muscles":
-        from . import anthropometry, cycle_toml, fitting, limb
+        from . import anthropometry, cycle_toml, fitting, limb, opensim
 
         base = cycle_toml.load_cycle()
         cycles = {}
@@ -275,8 +338,10 @@ def main(argv=None) -> int:
             ap.error("--kinematics, --grf, --heel-strike and --cycle-end need one entry per trial")
         names = args.names or [Path(k).stem.replace("_ik", "") for k in args.kinematics]
         for n, k, g, h0, h1 in zip(names, args.kinematics, args.grf, args.heel_strike, args.cycle_end):
+            flexion = opensim.knee_flexion_source(opensim.read_mot(k), args.source_model, args.knee_flexion_sign)
             cycles[n] = fitting.cycle_from_mot(k, g, base.geometry.scaled(args.height / base.reference_height), args.height,
-                                               body_weight=args.body_mass * GRAVITY, heel_strike=h0, duration=h1 - h0)
+                                               body_weight=args.body_mass * GRAVITY, heel_strike=h0, duration=h1 - h0,
+                                               flexion=flexion)
         res = {}
         for n, cyc in cycles.items():
             seg = anthropometry.leg_segments(args.body_mass, args.height, cyc.geometry, cyc.reference_height)
@@ -286,6 +351,7 @@ def main(argv=None) -> int:
             worst = np.abs(res[n]["reserve"]).max(axis=0)
             print(f"{n}: peak group forces (N): " + ", ".join(f"{g} {res[n][g].max():.0f}" for g in FIGURE_GROUPS if g in res[n])
                   + f"; largest reserve moments hip/knee/ankle {worst[0]:.2f} / {worst[1]:.2f} / {worst[2]:.2f} N.m")
+        print(emg_table(res))
         plot_muscle_forces(res, args.out, {n: args.body_mass * GRAVITY for n in res})
         return 0
     if args.command == "compare":

@@ -60,3 +60,21 @@ def test_reserves_are_reported(tmp_path):
     assert r["reserve_knee_max_Nm"] == pytest.approx(2.5 * RESERVE_REPORT) and r["reserve_hip_max_Nm"] == pytest.approx(0.1)
     assert r["reserve_samples_over_limit"] == 1 and r["samples_total"] == 11
     assert reserve_summary({"time": t}) == {}
+
+
+def test_emg_agreement_is_the_share_of_force_inside_the_bands():
+    from knee_fmu.gait.muscle_report import EMG_BANDS, emg_agreement, emg_table, in_band
+
+    phase = np.arange(200) / 200
+    mask = in_band(phase, EMG_BANDS["gastrocnemius"])       # 10-50 %, ends included
+    assert mask.sum() == 81 and mask[20] and mask[100] and not mask[19] and not mask[101]
+    result = {"phase": phase, "gastrocnemius": np.where(mask, 300.0, 0.0), "vastii": np.full(200, 50.0),
+              "hamstrings": np.zeros(200), "dorsiflexors": np.where(mask, 0.0, 10.0)}
+    a = emg_agreement(result)
+    assert a["gastrocnemius"]["inside_share"] == 1.0 and a["gastrocnemius"]["peak_N"] == 300.0
+    assert a["dorsiflexors"]["inside_share"] < 1.0          # off exactly where the gastrocnemius band is on
+    assert abs(a["vastii"]["inside_share"] - a["vastii"]["band_share"]) < 1e-12     # a constant force scores the band's share
+    assert a["hamstrings"]["inside_share"] is None
+    assert "plantarflexors" not in a                        # no such group in the result
+    table = emg_table({"t": result})
+    assert "| gastrocnemius | 10-50 | 0.41 | 1.00 |" in table and "| hamstrings | 0-15, 80-100 | 0.35 | - |" in table
