@@ -86,3 +86,16 @@ STANCE_KINEMATICS_IN_VIVO = {
     "internal_rotation_range_deg": (3.6, 1.1),
     "anterior_translation_range_mm": (3.4, 1.57),
 }
+# Where the knee pivots axially in the stance of level walking, measured in vivo: Koo S, Andriacchi TP. The knee joint
+# center of rotation is predominantly on the lateral side during normal walking. J Biomech 2008;41(6):1269-1273 (46
+# normal knees, point cluster technique; the centre of rotation of the femur's medial-lateral axis relative to the tibia
+# over stance): the average centre lay in the lateral compartment for all 46 knees, and the instantaneous centre was on
+# the medial side on average less than 25 % of the stance phase (the abstract's numbers; the paper's positions in mm were
+# not read here).
+KNEE_PIVOT_IN_VIVO = {
+    "source": "Koo & Andriacchi 2008 (J Biomech 41:1269), point cluster technique, 46 normal knees, level walking",
+    "short": "Koo & Andriacchi 2008",
+    "finding": "average centre of rotation in the lateral compartment in 46 of 46 knees; instantaneous centre medial "
+               "in less than 25 % of stance on average",
+    "instantaneous_medial_share_below": 0.25,
+}

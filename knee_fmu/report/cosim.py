@@ -18,6 +18,7 @@ from ..core.constants import body_weight
 from ..core.errors import KneeFmuError
 from ..cosim.results import CosimResult, write_csv
 from ..interop.opensim_files import write_table
+from .rotation_centre import rotation_centre, with_literature
 
 #: OpenSim-JAM tibiofemoral coordinate -> (recorded column suffix, FMU, degrees): knee_kinematics.mot
 JAM_COORDINATES = (
@@ -269,7 +270,26 @@ def compare_trial_kinematics(result: CosimResult, ik_path, heel_strike: float, d
         scale = np.degrees(1.0) if rotation else 1e3
         y = np.interp(t_trial[st], t_ik, np.asarray(ik[column], float))
         out["coordinates"][column] = {"label": label, **stats(scale * m[st], scale * y, "deg" if rotation else "mm")}
+    if "flexion_column" in out and all(c in ik for c, *_ in TRIAL_KNEE_COORDINATES):
+        # the trial's own pivot over the same stance samples (report.rotation_centre, the knee FMU's conventions)
+        series = [out["flexion_sign"] * np.asarray(ik[out["flexion_column"]], float)]
+        series += [np.asarray(ik[c], float) for c, *_ in TRIAL_KNEE_COORDINATES]
+        out["rotation_centre"] = rotation_centre(*(np.interp(t_trial[st], t_ik, y) for y in series))
     return out
+
+
+def stance_rotation_centre(result: CosimResult, comparison: dict | None = None, gait="Gait", knee="Knee") -> dict:
+    """Where the knee pivots axially over the stance samples (report.rotation_centre), the trial's own pivot where
+    ``comparison`` (:func:`compare_trial_kinematics`) computed it, and the in-vivo finding beside them."""
+    stance = _col(result, f"{gait}.gait.in_stance")
+    names = [f"{gait}.knee.flexion"] + [f"{knee}.{var}" for _, var, *_ in TRIAL_KNEE_COORDINATES]
+    cols = [_col(result, n) for n in names]
+    if stance is None or not np.any(stance > 0.5) or any(c is None for c in cols):
+        missing = [n for n, c in zip(names, cols) if c is None]
+        return {"status": "skipped", "reason": f"no {', '.join(missing)} column" if missing else "no stance samples"}
+    st = stance > 0.5
+    trial = comparison.get("rotation_centre") if comparison else None
+    return {"status": "computed", **with_literature(rotation_centre(*(np.asarray(c, float)[st] for c in cols)), trial)}
 
 
 def trial_kinematics_figure(result: CosimResult, comparison: dict, gait="Gait", knee="Knee"):
@@ -473,6 +493,7 @@ def write_gait_report(result: CosimResult, out_dir, body_mass: float, gait="Gait
             if fig is not None:
                 save(fig, out / "trial_kinematics.png", dpi=120)
         summary["stance_kinematics"] = stance_kinematics(result, summary["kinematics_vs_trial"], gait, knee)
+        summary["stance_rotation_centre"] = stance_rotation_centre(result, summary["kinematics_vs_trial"], gait, knee)
         fig = stance_kinematics_figure(result, summary["stance_kinematics"], summary["kinematics_vs_trial"], gait, knee)
         if fig is not None:
             save(fig, out / STANCE_KINEMATICS_FIGURE, dpi=120)
@@ -823,6 +844,38 @@ def _stance_kinematics_md(sk, s: dict, f) -> list:
     return lines
 
 
+def _rotation_centre_md(rc) -> list:
+    """summary.md section: where the knee pivots axially in stance, beside the trial's own knee and in vivo."""
+    if not rc:
+        return []
+    lines = ["## Where the knee pivots in stance", ""]
+    if rc.get("status") != "computed":
+        return lines + [f"Not computed: {rc.get('reason')}.", ""]
+    iv = rc["in_vivo"]
+    lines += ["The centre of the femur's axial rotation on the tibia over the stance samples "
+              "(`knee_fmu.report.rotation_centre`): the point of the tibia's transverse plane nearest to all positions of "
+              "the femur's medial-lateral axis (+ lateral of the knee centre), and the share of the instantaneous centres "
+              f"(crossings of the axis with its next position turned by at least the angle shown) that lie medial. In vivo: "
+              f"{iv['source']}: {iv['finding']}.", "",
+              "| knee | axial turn over stance | average centre: lateral (mm), anterior (mm) | side | instantaneous centres "
+              "medial (share) | median instantaneous lateral position |", "|---|---|---|---|---|---|"]
+    for name, c in (("model", rc["model"]), ("trial (its own knee coordinates)", rc.get("trial"))):
+        if c is None:
+            continue
+        if c.get("status") != "computed":
+            lines.append(f"| {name} | {c['axial_turn_range_deg']:.1f} deg | {c.get('reason')} | | | |")
+            continue
+        share = c["instantaneous_medial_share"]
+        lines.append(f"| {name} | {c['axial_turn_range_deg']:.1f} deg | {c['average_lateral_mm']:+.1f}, {c['average_anterior_mm']:+.1f} | "
+                     f"{c['average_side']} | " + ("n/a" if share is None else
+                                                 f"{share:.2f} of {c['instantaneous_count']} (min turn {c['min_angle_deg']:g} deg)")
+                     + " | " + ("n/a" if c["instantaneous_lateral_median_mm"] is None else f"{c['instantaneous_lateral_median_mm']:+.1f} mm")
+                     + " |")
+    lines += ["", f"In vivo the average centre is lateral and the instantaneous centre medial in less than "
+              f"{iv['medial_share_below']:.0%} of stance ({iv['short']}).", ""]
+    return lines
+
+
 def _share_sentence(s: dict, f) -> str:
     c = s.get("measured_contact") or {}
     meas = (f"measured {f(c['stance_medial_share']['measured'])} (`{Path(c['file']).name}`)" if c.get("status") == "compared"
@@ -899,6 +952,7 @@ def _summary_md(s: dict) -> str:
               *_measured_md(s.get("measured_contact"), f),
               *_trial_md(s.get("kinematics_vs_trial"), f),
               *_stance_kinematics_md(s.get("stance_kinematics"), s, f),
+              *_rotation_centre_md(s.get("stance_rotation_centre")),
               "| run | value |", "|---|---|",
               f"| simulated | {f(s.get('simulated_s'), '{:.4f}')} s |",
               f"| wall clock, stepping | {f(s.get('wall_s'), '{:.2f}')} s |",
