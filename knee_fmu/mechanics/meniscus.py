@@ -77,8 +77,12 @@ REC_AREA = 4                     # m2, loaded area
 REC_PEAK = 5                     # Pa, peak pressure
 REC_FACES = 6                    # faces in contact
 N_MEN_REC = 7
-# the rim's candidate blocks (Data.men_cand, men_ref): a block is a candidate if it may touch within RIM_MARGIN
-RIM_MARGIN = 1e-3                # m
+# the rim's candidate blocks (Data.men_cand, men_ref): a block is a candidate if it may touch within RIM_MARGIN.
+# 0.4 mm, not the planes' 1 mm: between rescans every candidate whose key the motion has reached is evaluated, and
+# with 1 mm that was about 1900 faces per step for about 240 touching (default model, the FMU benchmark's sweep);
+# 0.4 mm evaluates about 650 at 2.3x the rescans, and the step is about 15 % faster (0.3 mm the same, 0.2 mm and
+# 0.6 mm slower). The candidates only cull: the touching faces and their order, so the sums, do not change.
+RIM_MARGIN = 0.4e-3              # m
 MR_VALID, MR_COUNT, MR_R0, MR_P0, MR_FLEX, MR_SHIFT, MR_SCANS = 0, 1, 2, 11, 14, 15, 18    # Data.men_ref columns
 
 
