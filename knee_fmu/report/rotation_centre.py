@@ -56,13 +56,16 @@ def nearest_point(points, directions):
 
 def instantaneous_centres(points, directions, min_angle=MIN_ANGLE):
     """Crossings (m, (k, 2)) of each line with the first later line turned by >= min_angle from it."""
-    theta = axial_angle(directions)
+    theta = axial_angle(directions).tolist()
     out = []
-    for k in range(len(theta) - 1):
-        later = np.nonzero(np.abs(theta[k + 1:] - theta[k]) >= min_angle)[0]
-        if not len(later):
+    n = len(theta)
+    for k in range(n - 1):
+        # the first later line turned far enough (a forward scan: it stops a few samples on unless the knee stands still)
+        j = k + 1
+        while j < n and abs(theta[j] - theta[k]) < min_angle:
+            j += 1
+        if j == n:
             continue
-        j = k + 1 + later[0]
         A = np.column_stack([directions[k], -directions[j]])
         s = np.linalg.solve(A, points[j] - points[k])[0]
         out.append(points[k] + s * directions[k])
