@@ -73,32 +73,33 @@ def test_the_in_vivo_finding_is_koo_and_andriacchi_2008():
     assert ref["instantaneous_medial_share_below"] == 0.25
 
 
-def test_the_gait_report_has_the_pivot_of_the_model_and_of_the_trial(tmp_path):
-    from knee_fmu.report.cosim import write_gait_report
+def test_the_summary_has_the_pivot_of_the_model_beside_koo_and_andriacchi(tmp_path):
+    from knee_fmu.report.cosim import _rotation_centre_md, compare_trial_kinematics, stance_rotation_centre
     from tests.cosim.test_report_stance import DURATION, HEEL_STRIKE, _result, _trial
 
     res = _result()
-    trial = _trial(tmp_path / "trial.mot")
-    s = write_gait_report(res, tmp_path / "out", 70.0, trial_ik=trial, trial_window=(HEEL_STRIKE, DURATION))
-    rc = s["stance_rotation_centre"]
+    c = compare_trial_kinematics(res, _trial(tmp_path / "trial.mot"), HEEL_STRIKE, DURATION)
+    rc = stance_rotation_centre(res, c)
     assert rc["status"] == "computed" and rc["model"]["status"] == "computed"
-    # the synthetic stance turns 8 deg with the tibia origin translating in phase: the report's centre is the
-    # direct computation on the stance samples
+    # the report's centre is the direct computation on the stance samples
     st = res.columns["Gait.gait.in_stance"] > 0.5
     cols = [res.columns[k][st] for k in ("Gait.knee.flexion", "Knee.tibia.adduction", "Knee.tibia.internal_rotation",
                                           "Knee.tibia.anterior", "Knee.tibia.superior", "Knee.tibia.lateral")]
     assert rc["model"]["average_lateral_mm"] == pytest.approx(rotation_centre(*cols)["average_lateral_mm"], rel=1e-12)
     # that trial has knee_rot_r and knee_tx_r only: no pivot of its own
-    assert rc["trial"] is None
-    assert json.loads((tmp_path / "out" / "summary.json").read_text())["stance_rotation_centre"]["in_vivo"]["short"] == \
-        "Koo & Andriacchi 2008"
-    md = (tmp_path / "out" / "summary.md").read_text()
+    assert rc["trial"] is None and rc["in_vivo"]["short"] == "Koo & Andriacchi 2008"
+    md = "\n".join(_rotation_centre_md(rc))
     assert "## Where the knee pivots in stance" in md and "| model |" in md and "trial (its own" not in md
+    row = next(line for line in md.splitlines() if line.startswith("| model |"))
+    assert f"{rc['model']['average_lateral_mm']:+.1f}, {rc['model']['average_anterior_mm']:+.1f}" in row
+    # without the stance flag there is nothing to say
+    del res.columns["Gait.gait.in_stance"]
+    assert stance_rotation_centre(res, c)["status"] == "skipped"
 
 
 def test_a_trial_with_all_six_knee_coordinates_gets_its_own_pivot(tmp_path):
     from knee_fmu.interop.opensim_files import write_table
-    from knee_fmu.report.cosim import write_gait_report
+    from knee_fmu.report.cosim import _rotation_centre_md, compare_trial_kinematics, stance_rotation_centre
     from tests.cosim.test_report_stance import DURATION, HEEL_STRIKE, _result
 
     res = _result()
@@ -111,9 +112,8 @@ def test_a_trial_with_all_six_knee_coordinates_gets_its_own_pivot(tmp_path):
         y = np.interp(ph, res.columns["Gait.gait.phase"], res.columns[col])
         cols[name] = np.degrees(y) if deg else y
     trial = write_table(tmp_path / "trial.mot", cols, in_degrees=True, name="trial_ik")
-    s = write_gait_report(res, tmp_path / "out", 70.0, trial_ik=trial, trial_window=(HEEL_STRIKE, DURATION))
-    rc = s["stance_rotation_centre"]
+    rc = stance_rotation_centre(res, compare_trial_kinematics(res, trial, HEEL_STRIKE, DURATION))
     # the trial is the model's own motion, resampled: the same pivot
     assert rc["trial"]["status"] == "computed"
     assert rc["trial"]["average_lateral_mm"] == pytest.approx(rc["model"]["average_lateral_mm"], abs=0.2)
-    assert "trial (its own knee coordinates)" in (tmp_path / "out" / "summary.md").read_text()
+    assert "| trial (its own knee coordinates) |" in "\n".join(_rotation_centre_md(rc))

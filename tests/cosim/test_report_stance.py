@@ -133,6 +133,8 @@ def test_report_figure_and_tables(tmp_path):
     md = (out / "summary.md").read_text()
     q = s["stance_kinematics"]["quantities"]["internal_rotation"]
     assert "## Stance internal rotation and anterior translation beside the in-vivo range" in md
+    # and where the knee pivots (tests/cosim/test_report_pivot.py has its numbers)
+    assert s["stance_rotation_centre"]["status"] == "computed" and "## Where the knee pivots in stance" in md
     row = next(line for line in md.splitlines() if line.startswith("| internal rotation |"))
     cells = [c.strip() for c in row.strip("|").split("|")]
     assert cells[1] == f"{q['model_min']:.1f} to {q['model_max']:.1f} deg ({q['model_range']:.1f})" and "(8.0)" in cells[1]
