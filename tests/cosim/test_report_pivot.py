@@ -3,7 +3,6 @@ stance_rotation_centre, summary.md), against kinematics built by rotating the ti
 pivoting about a tibia-fixed axis through C, the tibia origin moves by p = (R(0) - R) C (femur frame), and the
 centre found is C's medial-lateral position, on either side, at any flexion and adduction."""
 
-import json
 
 import numpy as np
 import pytest
