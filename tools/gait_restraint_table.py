@@ -2,7 +2,9 @@
 
 Per run folder: whether the cycle completed, the discarded (halved) steps, the stance internal-rotation range (deg), the
 RMS difference and mean offset from the trial's knee_rot_r over stance (deg), the model's anterior-translation range in
-stance (mm), and the medial share of the stance contact impulse, model and (for runs with --measured-contact) measured.
+stance (mm), the medial share of the stance contact impulse, model and (for runs with --measured-contact) measured, and
+where the knee pivots in stance (the average centre of axial rotation, + lateral, and the share of medial instantaneous
+centres: knee_fmu.report.rotation_centre).
 Nothing is computed here that the run did not write; a figure the run has not got is shown as a dash.
 
     python tools/gait_restraint_table.py RUN [RUN ...] [--label NAME ...]
@@ -16,7 +18,8 @@ import sys
 from pathlib import Path
 
 KEYS = ("completed", "discarded steps", "stance IR range (deg)", "RMS to knee_rot_r (deg)", "offset to knee_rot_r (deg)",
-        "stance AP range (mm)", "medial share, model / measured")
+        "stance AP range (mm)", "medial share, model / measured", "pivot: average centre, lateral (mm)",
+        "pivot: medial instantaneous share")
 
 
 def figures(summary: dict) -> dict:
@@ -24,6 +27,7 @@ def figures(summary: dict) -> dict:
     coords = summary.get("kinematics_vs_trial", {}).get("coordinates", {})
     rot, tx = coords.get("knee_rot_r", {}), coords.get("knee_tx_r", {})
     share = summary.get("measured_contact", {}).get("stance_medial_share", {})
+    pivot = summary.get("stance_rotation_centre", {}).get("model") or {}
     return {
         "completed": summary.get("completed"),
         "discarded steps": summary.get("discarded_steps"),
@@ -35,6 +39,9 @@ def figures(summary: dict) -> dict:
         "medial share, model / measured": ((share["model"], share["measured"]) if "model" in share else
                                            (summary["stance_medial_share"], None) if summary.get("stance_medial_share") is not None
                                            else None),
+        "pivot: average centre, lateral (mm)": pivot.get("average_lateral_mm"),
+        "pivot: medial instantaneous share": ((pivot["instantaneous_medial_share"],)
+                                              if pivot.get("instantaneous_medial_share") is not None else None),
     }
 
 

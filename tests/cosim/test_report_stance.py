@@ -200,6 +200,11 @@ def test_restraint_table_tool_reads_the_model_share_and_ap_range_without_a_measu
     assert tool.cell(row["stance AP range (mm)"]) == "3.1"
     s["measured_contact"] = {"stance_medial_share": {"model": 0.78, "measured": 0.64}}
     assert tool.cell(tool.figures(s)["medial share, model / measured"]) == "0.78 / 0.64"
+    # the pivot: '-' without the entry (an older run), the model's centre and share with it
+    assert tool.cell(row["pivot: average centre, lateral (mm)"]) == "-" and tool.cell(row["pivot: medial instantaneous share"]) == "-"
+    s["stance_rotation_centre"] = {"status": "computed", "model": {"average_lateral_mm": 12.77, "instantaneous_medial_share": 0.413}}
+    row = tool.figures(s)
+    assert tool.cell(row["pivot: average centre, lateral (mm)"]) == "12.8" and tool.cell(row["pivot: medial instantaneous share"]) == "0.41"
 
 
 def test_the_summary_reports_the_optimizations_largest_reserves():
