@@ -338,10 +338,11 @@ def main(argv=None) -> int:
             ap.error("--kinematics, --grf, --heel-strike and --cycle-end need one entry per trial")
         names = args.names or [Path(k).stem.replace("_ik", "") for k in args.kinematics]
         for n, k, g, h0, h1 in zip(names, args.kinematics, args.grf, args.heel_strike, args.cycle_end):
-            flexion = opensim.knee_flexion_source(opensim.read_mot(k), args.source_model, args.knee_flexion_sign)
-            cycles[n] = fitting.cycle_from_mot(k, g, base.geometry.scaled(args.height / base.reference_height), args.height,
-                                               body_weight=args.body_mass * GRAVITY, heel_strike=h0, duration=h1 - h0,
-                                               flexion=flexion)
+            ik = opensim.read_mot(k)      # read once: for the flexion column's sign and for the fit
+            flexion = opensim.knee_flexion_source(ik, args.source_model, args.knee_flexion_sign)
+            cycles[n], _ = fitting.fit_cycle(ik, opensim.read_mot(g), base.geometry.scaled(args.height / base.reference_height),
+                                             args.height, body_weight=args.body_mass * GRAVITY, heel_strike=h0,
+                                             duration=h1 - h0, source=f"{k} + {g}", flexion=flexion)
         res = {}
         for n, cyc in cycles.items():
             seg = anthropometry.leg_segments(args.body_mass, args.height, cyc.geometry, cyc.reference_height)
