@@ -270,3 +270,15 @@ def test_bench_shows_no_negative_differences():
     assert out["fmu_do_step_overhead"] == 0.0 and out["layer_python_slave"] == 3e-6
     assert "timing noise" in out["notes"]["fmu_do_step_overhead"] and "-1.4e-05" in out["notes"]["fmu_do_step_overhead"]
     assert "notes" not in explain_negative({"fmu_do_step_overhead": 1e-6})
+
+
+def test_bench_table_prints_ratios_as_ratios_and_start_up_in_seconds():
+    from knee_fmu.cli.main import bench_line
+
+    assert bench_line("fmu_do_step", 1.5e-4).split()[1:] == ["150.0", "us"]
+    assert bench_line("ratio_knee_to_trivial_do_step", 8.73).split()[1:] == ["8.73", "x"]
+    assert bench_line("layer_compiled_step_fraction", 0.5).split()[1:] == ["0.50", "x"]
+    assert bench_line("fmu_start_warm", 0.86).split()[1:] == ["0.860", "s"]
+    assert bench_line("fmu_start_warm_runs", [1.1, 0.86]).split()[1:] == ["1.100,", "0.860", "s"]
+    assert bench_line("n_steps", 300).split()[1:] == ["300"]
+    assert bench_line("fmu_start_identical", True).split()[1:] == ["True"]

@@ -174,6 +174,22 @@ def _bench_fmu_path(args):
                      "or give --fmu PATH, --build-fmu (build one into a temporary folder) or --no-fmu (skip the FMU benchmarks)")
 
 
+def bench_line(name, value):
+    """One line of `knee-fmu bench`'s table: ratios and fractions as plain numbers (x), start-up times in seconds,
+    other float medians (seconds) in microseconds, counts and flags as they are."""
+    if isinstance(value, bool) or not isinstance(value, (float, list)):
+        return f"{name:24s} {value}"
+    if name.startswith("ratio_") or name.endswith("_fraction"):
+        return f"{name:24s} {value:12.2f} x"
+    if name.startswith("fmu_start_"):
+        if isinstance(value, list):
+            return f"{name:24s} " + ", ".join(f"{v:.3f}" for v in value) + " s"
+        return f"{name:24s} {value:12.3f} s"
+    if isinstance(value, list):
+        return f"{name:24s} {value}"
+    return f"{name:24s} {value * 1e6:12.1f} us"
+
+
 def cmd_bench(args):
     from ..model.loader import load_model
     from ..studies.bench_model import explain_negative, run_benchmarks
@@ -198,7 +214,7 @@ def cmd_bench(args):
     else:
         notes = result.pop("notes", {})
         for k, v in result.items():
-            print(f"{k:24s} {v * 1e6:12.1f} us" if isinstance(v, float) else f"{k:24s} {v}")
+            print(bench_line(k, v))
         for k, text in notes.items():
             print(f"note: {k}: {text}")
     return 0
