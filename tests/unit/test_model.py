@@ -28,9 +28,16 @@ def test_reference_strain_defines_slack_length(model):
 
 
 def test_mesh_resolves_a_few_mm_patch(model):
+    from knee_fmu.solve.equilibrium import solve_equilibrium
+
     tri = model.mesh_vertices[model.mesh_faces]
     edges = np.linalg.norm(tri - np.roll(tri, 1, axis=1), axis=2)
-    assert np.median(edges) <= 1.5e-3
+    assert np.median(edges) <= 2.0e-3
+    # a 40-80 mm2 patch (30 deg, vastii 200 N) is sampled by tens of faces in each compartment
+    res = solve_equilibrium(model, np.radians(30.0), 200.0)
+    for side in ("medial", "lateral"):
+        c = res.contact[side]
+        assert c.faces >= 30 and 30e-6 <= c.area <= 120e-6, (side, c.faces, c.area)
 
 
 def _write(tmp_path, text):
