@@ -218,10 +218,19 @@ def extrapolated_start(q_last, q_before=None, ratio=1.0):
     return q_last + ratio * (q_last - q_before)
 
 
-def _initial_guess(model, flexion):
-    """Unloaded start: tibia at the knee centre, patella where its tendon is just taut."""
+def _extension_start(model):
+    """The cold start's first guess (7,), at full extension: tibia at the knee centre, patella where its tendon is just
+    taut (1 % strain, on a 281-point grid of its path). A constant of the model: computed once and cached on the frozen
+    model, as model.packed.pack caches the packed model (a copy is returned)."""
+    cached = model.__dict__.get("_extension_start")
+    if cached is None:
+        cached = _patella_taut_start(model)
+        object.__setattr__(model, "_extension_start", cached)
+    return cached.copy()
+
+
+def _patella_taut_start(model):
     q = np.zeros(N_COORD)
-    q[0] = flexion
     lo, hi = model.patella_range
     grid = np.linspace(lo, hi, 281)
     qs = np.tile(q, (len(grid), 1))
@@ -244,7 +253,7 @@ def _unloaded_walk(model, flexion, tol, mtol, max_iter, data):
     ``flexion``; the secant's start at ``flexion``, or None with fewer than two equilibria). Raises EquilibriumError.
     """
     angles = np.linspace(0.0, flexion, int(np.ceil(abs(flexion) / WALK_STEP)) + 1)
-    q = _initial_guess(model, 0.0)
+    q = _extension_start(model)
     prev = last = None
     for angle in angles[:-1]:
         q = q.copy()

@@ -209,3 +209,21 @@ def test_walk_secant_extrapolates_a_straight_path_exactly():
     a, b = np.r_[0.1, np.arange(6.0)], np.r_[0.2, np.arange(6.0) * 2.0]
     np.testing.assert_allclose(_secant(a, b, 0.35), np.r_[0.35, np.arange(6.0) * 3.5], rtol=1e-12)
     assert _secant(None, b, 0.35) is None
+
+
+def test_extension_start_tautens_the_patellar_tendon_and_is_a_constant_of_the_model(model):
+    """The cold start's first guess puts the patella where its tendon is just taut (about 1 % strain, the grid's
+    resolution allowing); it is computed once per model, and a caller changing its copy changes nothing."""
+    from knee_fmu.model.bundle_paths import packed_bundle_lengths
+    from knee_fmu.model.packed import pack
+    from knee_fmu.solve.elements import patellar_tendon_indices
+    from knee_fmu.solve.equilibrium import _extension_start
+
+    q = _extension_start(model)
+    assert np.all(q[:6] == 0.0) and model.patella_range[0] < q[6] < model.patella_range[1]
+    pt = patellar_tendon_indices(model)
+    strain = packed_bundle_lengths(pack(model), q, pt) / model.ligament_slack_length[pt] - 1.0
+    assert abs(strain.max() - 0.01) < 2e-3, strain
+    kept = q.copy()
+    q[6] += 1.0
+    np.testing.assert_array_equal(_extension_start(model), kept)
