@@ -130,8 +130,9 @@ class _Layers:
     Per step: ``slave`` KneeModel.set_real + do_step + get_real (the whole Python slave with its compiled
     call); then, from the history the step started from, ``kernel`` the compiled warm step again
     (state.warm_stepper: predictor, input and plausibility checks, Newton, outputs, with its call overhead);
-    through the same compiled context (:func:`_solve_fill`) ``solve`` the compiled Newton from the predicted
-    start and ``outputs`` outputs.fill_outputs (differences of calls with the same overhead),
+    through the same compiled context (:func:`_solve_fill`), each from the candidate caches as the step found them,
+    ``solve`` the compiled Newton from the predicted start and ``outputs`` outputs.fill_outputs (differences of calls
+    with the same overhead),
     ``solve_outputs_call`` both with their call; ``call`` the compiled warm step returning at once (its call
     overhead: argument unboxing).
 
@@ -193,9 +194,13 @@ class _Layers:
         times["kernel"].append(t1 - t0)
         start[0] = flexion
         quad_force = max(float(quad), self.model.quadriceps_tone)
-        # the solve and the outputs alone, through the same context (the same call overhead each)
+        # the solve and the outputs alone, through the same context (the same call overhead each), each from the
+        # candidate caches as the step found them: from the step's own caches a solve would skip the step's rescans
         timed = []
         for mode in (0, 1, 2):
+            if data_before is not None:
+                for a, b in zip(data, data_before):
+                    a[...] = b
             t0 = time.perf_counter()
             _solve_fill(args[0], start, quad_force, mode)
             timed.append(time.perf_counter() - t0)
