@@ -124,6 +124,12 @@ def _solve_fill(ctx, q0, quad_force, mode):
     return it
 
 
+def _restore(data, saved):
+    """Copy the saved arrays back into the kernel data (mechanics.data.Data), in place."""
+    for a, b in zip(data, saved):
+        a[...] = b
+
+
 class _Layers:
     """The knee step in this process, layer by layer, over the FMU's sweep (seconds per step, medians).
 
@@ -182,8 +188,7 @@ class _Layers:
         state.history[:] = before
         if data_before is not None:   # the candidate caches as the step found them (a rerun would reuse the step's)
             data_after = [a.copy() for a in data]
-            for a, b in zip(data, data_before):
-                a[...] = b
+            _restore(data, data_before)
         t0 = time.perf_counter()
         it = fn(STEP, *args)
         t1 = time.perf_counter()
@@ -199,8 +204,7 @@ class _Layers:
         timed = []
         for mode in (0, 1, 2):
             if data_before is not None:
-                for a, b in zip(data, data_before):
-                    a[...] = b
+                _restore(data, data_before)
             t0 = time.perf_counter()
             _solve_fill(args[0], start, quad_force, mode)
             timed.append(time.perf_counter() - t0)
@@ -210,8 +214,7 @@ class _Layers:
         t1 = time.perf_counter()
         state.history[:] = after
         if data_before is not None:
-            for a, b in zip(data, data_after):
-                a[...] = b
+            _restore(data, data_after)
         times["solve"].append(timed[1] - timed[0])
         times["outputs"].append(timed[2] - timed[1])
         times["solve_outputs_call"].append(timed[2])

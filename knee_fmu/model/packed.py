@@ -56,34 +56,45 @@ def pack(model) -> Packed:
     """The model as one packed structure for the compiled kernels (cached on the frozen model; a replaced
     model packs anew). Kernels take it first, ``m``, and the solve's own data second (mechanics.data.Data, ``d``), as
     MuJoCo's ``(m, d)``; the kernels never write ``m``. Build a Packed only here."""
-    cached = model.__dict__.get("_packed")
-    if cached is None:
-        cells, bound = _derived("cells", surface_cells, model.surface_origin, model.surface_spacing, model.surface_height)
-        if model.meniscus == "none":
-            order, blocks = np.zeros(0, np.int64), np.zeros((0, N_BLK_COLS))
-        else:
-            order, blocks = _derived("blocks", face_blocks, model.face_centre, model.face_compartment)
+    return cached_on_model(model, "_packed", _pack)
 
-        def arr(x, dtype=float):
-            return np.array(x, dtype=dtype, order="C", copy=True)       # contiguous, writable: one numba type
 
-        cached = Packed(
-            arr(model.knee_centre), arr(model.face_centre), arr(model.face_area),
-            arr(model.face_compartment, np.int64), int(model.n_medial_faces), arr(model.plane_normal),
-            arr(model.plane_offset), float(model.cartilage_stiffness),
-            arr(model.lig_origin_body, np.int64), arr(model.lig_origin),
-            arr(model.lig_insertion_body, np.int64), arr(model.lig_insertion),
-            arr(model.ligament_stiffness), arr(model.ligament_slack_length),
-            arr(model.lig_transition_strain), arr(model.lig_wrap, np.int64),
-            arr(np.reshape(model.wrap_centre, (-1, 3))), arr(model.wrap_radius),
-            arr(model.patella_path_centre), float(model.patella_path_radius), float(model.patella_tilt_ratio),
-            float(model.patella_lateral), arr(model.quad_patella_point), arr(model.quad_femur_point),
-            TIBIA_SURFACES.index(model.tibia_surface), arr(model.surface_origin), float(model.surface_spacing),
-            arr(cells), arr(bound), MENISCUS_KINDS.index(model.meniscus), arr(model.meniscus_geometry),
-            arr(order, np.int64), arr(blocks),
-        )
-        _check_packed_type(cached)
-        object.__setattr__(model, "_packed", cached)
+def cached_on_model(model, name, make):
+    """``make(model)``, computed once per model and kept on the frozen model under ``name`` (a replaced model computes
+    it anew): for what follows from the parameters alone (the packed model, a solve's first guess, the data pool)."""
+    value = model.__dict__.get(name)
+    if value is None:
+        value = make(model)
+        object.__setattr__(model, name, value)
+    return value
+
+
+def _pack(model) -> Packed:
+    cells, bound = _derived("cells", surface_cells, model.surface_origin, model.surface_spacing, model.surface_height)
+    if model.meniscus == "none":
+        order, blocks = np.zeros(0, np.int64), np.zeros((0, N_BLK_COLS))
+    else:
+        order, blocks = _derived("blocks", face_blocks, model.face_centre, model.face_compartment)
+
+    def arr(x, dtype=float):
+        return np.array(x, dtype=dtype, order="C", copy=True)       # contiguous, writable: one numba type
+
+    cached = Packed(
+        arr(model.knee_centre), arr(model.face_centre), arr(model.face_area),
+        arr(model.face_compartment, np.int64), int(model.n_medial_faces), arr(model.plane_normal),
+        arr(model.plane_offset), float(model.cartilage_stiffness),
+        arr(model.lig_origin_body, np.int64), arr(model.lig_origin),
+        arr(model.lig_insertion_body, np.int64), arr(model.lig_insertion),
+        arr(model.ligament_stiffness), arr(model.ligament_slack_length),
+        arr(model.lig_transition_strain), arr(model.lig_wrap, np.int64),
+        arr(np.reshape(model.wrap_centre, (-1, 3))), arr(model.wrap_radius),
+        arr(model.patella_path_centre), float(model.patella_path_radius), float(model.patella_tilt_ratio),
+        float(model.patella_lateral), arr(model.quad_patella_point), arr(model.quad_femur_point),
+        TIBIA_SURFACES.index(model.tibia_surface), arr(model.surface_origin), float(model.surface_spacing),
+        arr(cells), arr(bound), MENISCUS_KINDS.index(model.meniscus), arr(model.meniscus_geometry),
+        arr(order, np.int64), arr(blocks),
+    )
+    _check_packed_type(cached)
     return cached
 
 

@@ -26,7 +26,7 @@ from ..mechanics.assembly import LIG_LENGTH, LIG_STRAIN, LIG_TENSION, MISC_FORCE
 from ..mechanics.data import make_data
 from ..mechanics.kinematics import TIBIA
 from ..mechanics.newton import CHORD_MERIT_FACTOR, MAX_CHORD_STEPS  # noqa: F401  (re-exported: the warm solve's settings)
-from ..model.packed import pack
+from ..model.packed import cached_on_model, pack
 from .elements import FREE, N_COORD, bundle_lengths, compartments, extensor_moment_arm, patellar_tendon_indices
 
 MAX_STEP_ROT = 0.05      # rad per Newton step
@@ -86,10 +86,7 @@ def solve_data(model, data=None):
     if data is not None:
         yield data
         return
-    pool = model.__dict__.get("_data_pool")
-    if pool is None:
-        pool = []
-        object.__setattr__(model, "_data_pool", pool)      # the frozen model's cache, as pack()'s
+    pool = cached_on_model(model, "_data_pool", lambda _: [])
     d = pool.pop() if pool else make_data(pack(model))
     d.men_shift[:] = 0.0
     try:
@@ -221,12 +218,8 @@ def extrapolated_start(q_last, q_before=None, ratio=1.0):
 def _extension_start(model):
     """The cold start's first guess (7,), at full extension: tibia at the knee centre, patella where its tendon is just
     taut (1 % strain, on a 281-point grid of its path). A constant of the model: computed once and cached on the frozen
-    model, as model.packed.pack caches the packed model (a copy is returned)."""
-    cached = model.__dict__.get("_extension_start")
-    if cached is None:
-        cached = _patella_taut_start(model)
-        object.__setattr__(model, "_extension_start", cached)
-    return cached.copy()
+    model (model.packed.cached_on_model; a copy is returned)."""
+    return cached_on_model(model, "_extension_start", _patella_taut_start).copy()
 
 
 def _patella_taut_start(model):
