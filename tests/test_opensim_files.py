@@ -45,6 +45,19 @@ def test_rotational_columns():
                                "ground_torque_x", "hip_add_l"]) == ["knee_flex_r", "hip_add_l"]
 
 
+@pytest.mark.parametrize("rows", [
+    "0.0\t10.0\t0.001\n0.5\t20\t0.002\n",             # tabs: numpy's reader
+    "0.0   10.0  0.001\n\n0.5 20 0.002\n",               # spaces and a blank line: numpy's reader
+    "0.0\t10.0\t0.001\t\n0.5\t\t20\t0.002\n",         # a trailing and a doubled tab: row by row
+    "0.0\t10.0\t0.001\n0.5 20 0.002\n",                # tabs on one row, spaces on the next: row by row
+])
+def test_every_row_layout_reads_the_same_numbers(tmp_path, rows):
+    header = "version=1\nnRows=2\nendheader\ntime\tknee_flex_r\tknee_tx_r\n"
+    table = read_table(_write(tmp_path, header + rows))
+    assert table.columns["knee_flex_r"].tolist() == [10.0, 20.0] and table.columns["knee_tx_r"].tolist() == [0.001, 0.002]
+    assert table.columns["time"].tolist() == [0.0, 0.5]
+
+
 @pytest.mark.parametrize("text, problem, line, column", [
     ("", "file is empty", None, None),
     ("version=1\nnRows=1\ntime\ta\n0\t1\n", "missing end of header", 4, None),

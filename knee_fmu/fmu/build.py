@@ -64,6 +64,7 @@ from __future__ import annotations
 import argparse
 import ast
 import fnmatch
+import functools
 import hashlib
 import importlib
 import importlib.metadata
@@ -211,10 +212,28 @@ def project_dependencies(source: Path) -> dict[str, str]:
     return deps
 
 
+@functools.lru_cache(maxsize=1024)
+def _nodes_of(text: str, filename: str) -> tuple:
+    """Every node of a source text's syntax tree (ast.walk order), parsed once per text: a build and the import
+    checks walk the same files several times."""
+    return tuple(ast.walk(ast.parse(text, filename=filename)))
+
+
+def source_nodes(path: Path) -> tuple:
+    """Every node of the syntax tree of a source file as it is now (ast.walk order)."""
+    return _nodes_of(path.read_text(encoding="utf-8"), str(path))
+
+
+@functools.lru_cache(maxsize=1)
+def _installed_distributions() -> dict:
+    # scans every installed distribution's metadata (0.4 s); what is installed does not change during one process
+    return importlib.metadata.packages_distributions()
+
+
 def module_imports(path: Path) -> set[str]:
     """Top-level names of every absolute import in a source file (module level, functions, try blocks)."""
     names = set()
-    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"), filename=str(path))):
+    for node in source_nodes(path):
         if isinstance(node, ast.Import):
             names.update(alias.name.split(".")[0] for alias in node.names)
         elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
@@ -260,7 +279,7 @@ def package_imports(module: str, path: Path, modules: dict[str, Path]) -> tuple[
         if name and name != module and (name == root or name.startswith(root + ".")):
             into.add(name)
 
-    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"), filename=str(path))):
+    for node in source_nodes(path):
         if isinstance(node, ast.Import):
             for alias in node.names:
                 add(alias.name, found)
@@ -313,7 +332,7 @@ def requirements_for(files: list[Path], source: Path, exclude: set[str]) -> tupl
     Raises BuildError for a third-party import that pyproject.toml does not list.
     """
     deps = project_dependencies(source)
-    dists = importlib.metadata.packages_distributions()
+    dists = _installed_distributions()
     # tomllib is the standard library's from 3.11 on (3.10 takes the tomli fallback, a marked dependency)
     stdlib = set(getattr(sys, "stdlib_module_names", ())) | {"__future__", "tomllib"}
     users: dict[str, list[str]] = {}
@@ -352,7 +371,7 @@ def check_runtime_imports(fmu: Path, loaded: list[str], source: Path):
         listed = {_canonical(re.split(r"[<>=!~;\[ @]", line, maxsplit=1)[0].strip())
                   for line in z.read("resources/requirements.txt").decode().splitlines()
                   if line.strip() and not line.startswith("#")}
-    dists = importlib.metadata.packages_distributions()
+    dists = _installed_distributions()
     unlisted = set()
     for name in loaded:
         for dist in [_canonical(d) for d in dists.get(name, [])] or [_canonical(name)]:

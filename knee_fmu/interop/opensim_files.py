@@ -19,6 +19,7 @@ The package does not require ``opensim``; the tests cross-check with it when ins
 
 from __future__ import annotations
 
+import io
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -160,6 +161,36 @@ def _read_labels(path: Path, lines: list, end: int):
 
 def _read_rows(path: Path, lines: list, labels: list, label_line: int):
     """(data (n_rows, n_columns), 0-based line index of each data row): numbers only, one per column, all finite."""
+    fast = _parsed_rows(lines, labels, label_line)
+    if fast is not None:
+        data, row_lines = fast
+    else:
+        data, row_lines = _checked_rows(path, lines, labels, label_line)
+    bad = np.argwhere(~np.isfinite(data))
+    if bad.size:
+        r, j = bad[0]
+        raise OpenSimFileError(path, f"non-finite value {_cell(lines, row_lines[r], j)!r}", line=row_lines[r] + 1,
+                               column=labels[j])
+    return data, row_lines
+
+
+def _parsed_rows(lines: list, labels: list, label_line: int):
+    """(data, row lines) by numpy's compiled reader when every data row is plainly numeric with one value per column
+    (all tab-separated or all space-separated); None otherwise, and _checked_rows finds and names the problem."""
+    row_lines = [i for i in range(label_line + 1, len(lines)) if lines[i].strip()]
+    tabbed = sum("\t" in lines[i] for i in row_lines)
+    if not row_lines or tabbed not in (0, len(row_lines)):
+        return None
+    try:
+        data = np.loadtxt(io.StringIO("\n".join(lines[i].strip() for i in row_lines)), dtype=float,
+                          delimiter="\t" if tabbed else None, comments=None, ndmin=2)
+    except ValueError:
+        return None
+    return (data, row_lines) if data.shape == (len(row_lines), len(labels)) else None
+
+
+def _checked_rows(path: Path, lines: list, labels: list, label_line: int):
+    """(data, row lines) row by row, raising OpenSimFileError at the first row that is short, long or not numeric."""
     rows, row_lines = [], []     # row_lines: 0-based line index of each data row (blank lines skipped)
     for i in range(label_line + 1, len(lines)):
         cells = _split(lines[i])
@@ -176,13 +207,7 @@ def _read_rows(path: Path, lines: list, labels: list, label_line: int):
             raise OpenSimFileError(path, f"non-numeric value {cells[j]!r}", line=i + 1, column=labels[j]) from None
     if not rows:
         raise OpenSimFileError(path, "no data rows after the column labels", line=label_line + 1)
-    data = np.array(rows, float)
-    bad = np.argwhere(~np.isfinite(data))
-    if bad.size:
-        r, j = bad[0]
-        raise OpenSimFileError(path, f"non-finite value {_cell(lines, row_lines[r], j)!r}", line=row_lines[r] + 1,
-                               column=labels[j])
-    return data, row_lines
+    return np.array(rows, float), row_lines
 
 
 def _check_against_header(path, lines, header, data, labels, label_line, row_lines):

@@ -166,23 +166,29 @@ def surface_cells(origin, spacing, height):
             continue
         x, z, y = origin[ci, 0] + ix * spacing, origin[ci, 1] + iz * spacing, height[ci][ix, iz]
         a, b, c = np.linalg.lstsq(np.column_stack([np.ones_like(x), x, z]), y, rcond=None)[0]
+        n = nodes[ci]
+        # per cell (i, k) the 4x4 Hermite data g: rows value, value, x slope, x slope at i, i + 1; columns the same in z
+        corner = lambda d, di, dk: n[di:nx - 1 + di, dk:nz - 1 + dk, d]  # noqa: E731
+        g = np.stack([np.stack([corner(0, 0, 0), corner(0, 0, 1), corner(2, 0, 0), corner(2, 0, 1)], -1),
+                      np.stack([corner(0, 1, 0), corner(0, 1, 1), corner(2, 1, 0), corner(2, 1, 1)], -1),
+                      np.stack([corner(1, 0, 0), corner(1, 0, 1), corner(3, 0, 0), corner(3, 0, 1)], -1),
+                      np.stack([corner(1, 1, 0), corner(1, 1, 1), corner(3, 1, 0), corner(3, 1, 1)], -1)], -2)
+        finite = np.isfinite(n[..., 0])
+        ok = finite[:-1, :-1] & finite[1:, :-1] & finite[:-1, 1:] & finite[1:, 1:]
         top = -np.inf
-        for i in range(nx - 1):
-            for k in range(nz - 1):
-                n = nodes[ci, i:i + 2, k:k + 2]
-                if not np.all(np.isfinite(n[..., 0])):
-                    continue
-                g = np.array([[n[0, 0, 0], n[0, 1, 0], n[0, 0, 2], n[0, 1, 2]], [n[1, 0, 0], n[1, 1, 0], n[1, 0, 2], n[1, 1, 2]],
-                              [n[0, 0, 1], n[0, 1, 1], n[0, 0, 3], n[0, 1, 3]], [n[1, 0, 1], n[1, 1, 1], n[1, 0, 3], n[1, 1, 3]]])
-                coef = _HERMITE @ g @ _HERMITE.T
-                # Bezier control net: corner value +/- slope / 3 (+/- cross / 9), at u, w in {0, 1/3, 2/3, 1}
-                su, du = np.array([0.0, 1.0, -1.0, 0.0]) / 3.0, np.array([0, 0, 1, 1])
-                net = (g[du][:, du] + su[:, None] * g[2 + du][:, du] + su[None, :] * g[du][:, 2 + du]
-                       + su[:, None] * su[None, :] * g[2 + du][:, 2 + du])
-                cells[ci, i, k, :16] = coef.ravel()
-                cells[ci, i, k, 16] = net.max()
-                xc, zc = origin[ci, 0] + (i + third) * spacing, origin[ci, 1] + (k + third) * spacing
-                top = max(top, float(np.max(net - (a + b * xc[:, None] + c * zc[None, :]))))
+        if ok.any():
+            g = g[ok]
+            coef = _HERMITE @ g @ _HERMITE.T
+            # Bezier control net: corner value +/- slope / 3 (+/- cross / 9), at u, w in {0, 1/3, 2/3, 1}
+            su, du = np.array([0.0, 1.0, -1.0, 0.0]) / 3.0, np.array([0, 0, 1, 1])
+            net = (g[:, du][:, :, du] + su[:, None] * g[:, 2 + du][:, :, du] + su[None, :] * g[:, du][:, :, 2 + du]
+                   + su[:, None] * su[None, :] * g[:, 2 + du][:, :, 2 + du])
+            ii, kk = np.nonzero(ok)
+            cells[ci, ii, kk, :16] = coef.reshape(-1, 16)
+            cells[ci, ii, kk, 16] = net.max(axis=(1, 2))
+            xc = origin[ci, 0] + (ii[:, None] + third) * spacing
+            zc = origin[ci, 1] + (kk[:, None] + third) * spacing
+            top = float(np.max(net - (a + b * xc[:, :, None] + c * zc[:, None, :])))
         bound[ci] = a, b, c, top, 1.0 / math.sqrt(1.0 + b * b + c * c)
     return cells, bound
 
