@@ -70,38 +70,6 @@ def add_meniscus_records(out_con, out_men):
 
 
 @njit
-def apply_end(body, x, f, df, G, dh, p, want, acc, dF, dM, dQp):
-    """Add the force f (3-tuple) at the end x of body, with df/dq (3, 6), to the sums acc (F 0:3, M 3:6, Q_p 6) and
-    their derivatives; G = dx/dq (point_motion), dh = d2x/ds2 for a patella end."""
-    if body == TIBIA:
-        rx, ry, rz = x[0] - p[0], x[1] - p[1], x[2] - p[2]
-        acc[0] += f[0]
-        acc[1] += f[1]
-        acc[2] += f[2]
-        acc[3] += ry * f[2] - rz * f[1]
-        acc[4] += rz * f[0] - rx * f[2]
-        acc[5] += rx * f[1] - ry * f[0]
-        if want:
-            for j in range(6):
-                d0, d1, d2 = df[0, j], df[1, j], df[2, j]
-                dF[0, j] += d0
-                dF[1, j] += d1
-                dF[2, j] += d2
-                # d(x - p) = dx for the rotations, 0 for the translations
-                a0, a1, a2 = (G[0, j], G[1, j], G[2, j]) if j < 2 else (0.0, 0.0, 0.0)
-                dM[0, j] += a1 * f[2] - a2 * f[1] + ry * d2 - rz * d1
-                dM[1, j] += a2 * f[0] - a0 * f[2] + rz * d0 - rx * d2
-                dM[2, j] += a0 * f[1] - a1 * f[0] + rx * d1 - ry * d0
-    elif body == PATELLA:
-        h0, h1, h2 = G[0, 5], G[1, 5], G[2, 5]
-        acc[6] += f[0] * h0 + f[1] * h1 + f[2] * h2
-        if want:
-            for j in range(6):
-                dQp[j] += df[0, j] * h0 + df[1, j] * h1 + df[2, j] * h2
-            dQp[5] += f[0] * dh[0] + f[1] * dh[1] + f[2] * dh[2]
-
-
-@njit
 def block_times(A, G, out, sign):
     """out (3, 6) += sign * A (3, 3) @ G (3, 6)."""
     for i in range(3):
@@ -120,11 +88,15 @@ def faces_and_moments(m, d, q):
 
 @njit
 def ligament_forces(m, R, p, e1, e2, pole, dpole, ddpole, w, dw, ct, st, want, acc, dF, dM, dQp, out_lig):
-    """The bundles' loop: each bundle's end forces T u_e (mechanics.ligaments.bundle_path) and, if ``want``, their
-    derivatives through the path's stiffness (bundle_stiffness) and the ends' motions; records into out_lig unless empty."""
+    """The bundles' loop: each bundle's end forces T u_e (mechanics.ligaments.bundle_path) added to the sums acc (F 0:3,
+    M 3:6 on the tibia about p, Q_p 6) and, if ``want``, their derivatives dF, dM, dQp through the path's stiffness
+    (bundle_stiffness) and the ends' motions; records into out_lig unless empty.
+
+    The ends' sums are written here, not in a helper: a call passing the seven arrays costs their reference counts,
+    about 2 us per evaluation over the bundles' 36 ends (half the loop without the Jacobian)."""
     record = out_lig.shape[0] > 0
-    G1, G2 = np.zeros((3, 6)), np.zeros((3, 6))
-    df1, df2 = np.zeros((3, 6)), np.zeros((3, 6))
+    G = np.zeros((2, 3, 6))       # dx_e / dq per end (point_motion)
+    df = np.zeros((2, 3, 6))      # d f_e / dq per end
     Kb = np.zeros((6, 6))
     for b in range(m.lig_k.shape[0]):
         ob, ib = m.lig_ob[b], m.lig_ib[b]
@@ -150,10 +122,8 @@ def ligament_forces(m, R, p, e1, e2, pole, dpole, ddpole, w, dw, ct, st, want, a
         if strain <= 0.0:
             continue
         # the end motions (a patella end's rate dx/ds is needed for the residual too)
-        dh1 = point_motion(ob, x1, p, pole, dpole, ddpole, w, dw, e1, e2, G1)
-        dh2 = point_motion(ib, x2, p, pole, dpole, ddpole, w, dw, e1, e2, G2)
-        f1 = (tension * u1[0], tension * u1[1], tension * u1[2])
-        f2 = (tension * u2[0], tension * u2[1], tension * u2[2])
+        dh1 = point_motion(ob, x1, p, pole, dpole, ddpole, w, dw, e1, e2, G[0])
+        dh2 = point_motion(ib, x2, p, pole, dpole, ddpole, w, dw, e1, e2, G[1])
         if want:
             # d f_e = K_e1 dx1 + K_e2 dx2
             bundle_stiffness(geometry, law, x1, x2, length, wraps, u1, u2, tension, Kb)
@@ -161,11 +131,39 @@ def ligament_forces(m, R, p, e1, e2, pole, dpole, ddpole, w, dw, ct, st, want, a
                 for j in range(6):
                     a1, a2 = 0.0, 0.0
                     for k in range(3):
-                        a1 += Kb[i, k] * G1[k, j] + Kb[i, 3 + k] * G2[k, j]
-                        a2 += Kb[3 + i, k] * G1[k, j] + Kb[3 + i, 3 + k] * G2[k, j]
-                    df1[i, j], df2[i, j] = a1, a2
-        apply_end(ob, x1, f1, df1, G1, dh1, p, want, acc, dF, dM, dQp)
-        apply_end(ib, x2, f2, df2, G2, dh2, p, want, acc, dF, dM, dQp)
+                        a1 += Kb[i, k] * G[0, k, j] + Kb[i, 3 + k] * G[1, k, j]
+                        a2 += Kb[3 + i, k] * G[0, k, j] + Kb[3 + i, 3 + k] * G[1, k, j]
+                    df[0, i, j], df[1, i, j] = a1, a2
+        for e in range(2):
+            # the force f = T u_e at the end x of body, with df/dq, into the sums
+            body, x, u, dh = (ob, x1, u1, dh1) if e == 0 else (ib, x2, u2, dh2)
+            f = (tension * u[0], tension * u[1], tension * u[2])
+            if body == TIBIA:
+                rx, ry, rz = x[0] - p[0], x[1] - p[1], x[2] - p[2]
+                acc[0] += f[0]
+                acc[1] += f[1]
+                acc[2] += f[2]
+                acc[3] += ry * f[2] - rz * f[1]
+                acc[4] += rz * f[0] - rx * f[2]
+                acc[5] += rx * f[1] - ry * f[0]
+                if want:
+                    for j in range(6):
+                        d0, d1, d2 = df[e, 0, j], df[e, 1, j], df[e, 2, j]
+                        dF[0, j] += d0
+                        dF[1, j] += d1
+                        dF[2, j] += d2
+                        # d(x - p) = dx for the rotations, 0 for the translations
+                        a0, a1, a2 = (G[e, 0, j], G[e, 1, j], G[e, 2, j]) if j < 2 else (0.0, 0.0, 0.0)
+                        dM[0, j] += a1 * f[2] - a2 * f[1] + ry * d2 - rz * d1
+                        dM[1, j] += a2 * f[0] - a0 * f[2] + rz * d0 - rx * d2
+                        dM[2, j] += a0 * f[1] - a1 * f[0] + rx * d1 - ry * d0
+            elif body == PATELLA:
+                h0, h1, h2 = G[e, 0, 5], G[e, 1, 5], G[e, 2, 5]
+                acc[6] += f[0] * h0 + f[1] * h1 + f[2] * h2
+                if want:
+                    for j in range(6):
+                        dQp[j] += df[e, 0, j] * h0 + df[e, 1, j] * h1 + df[e, 2, j] * h2
+                    dQp[5] += f[0] * dh[0] + f[1] * dh[1] + f[2] * dh[2]
 
 
 @njit
