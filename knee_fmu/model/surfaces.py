@@ -167,8 +167,13 @@ def surface_cells(origin, spacing, height):
         x, z, y = origin[ci, 0] + ix * spacing, origin[ci, 1] + iz * spacing, height[ci][ix, iz]
         a, b, c = np.linalg.lstsq(np.column_stack([np.ones_like(x), x, z]), y, rcond=None)[0]
         n = nodes[ci]
-        # per cell (i, k) the 4x4 Hermite data g: rows value, value, x slope, x slope at i, i + 1; columns the same in z
-        corner = lambda d, di, dk: n[di:nx - 1 + di, dk:nz - 1 + dk, d]  # noqa: E731
+
+        def corner(d, di, dk):
+            # node datum d (height, x, z, cross slope) at node (i + di, k + dk) of every cell (i, k)
+            return n[di:nx - 1 + di, dk:nz - 1 + dk, d]
+
+        # per cell the 4x4 Hermite data g: rows height at i, i + 1, x slope at i, i + 1; columns height at k, k + 1,
+        # z slope at k, k + 1 (the slope rows' z-slope columns the cross slope)
         g = np.stack([np.stack([corner(0, 0, 0), corner(0, 0, 1), corner(2, 0, 0), corner(2, 0, 1)], -1),
                       np.stack([corner(0, 1, 0), corner(0, 1, 1), corner(2, 1, 0), corner(2, 1, 1)], -1),
                       np.stack([corner(1, 0, 0), corner(1, 0, 1), corner(3, 0, 0), corner(3, 0, 1)], -1),
