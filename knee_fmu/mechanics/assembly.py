@@ -92,8 +92,9 @@ def ligament_forces(m, R, p, e1, e2, pole, dpole, ddpole, w, dw, ct, st, want, a
     M 3:6 on the tibia about p, Q_p 6) and, if ``want``, their derivatives dF, dM, dQp through the path's stiffness
     (bundle_stiffness) and the ends' motions; records into out_lig unless empty.
 
-    The ends' sums are written here, not in a helper: a call passing the seven arrays costs their reference counts,
-    about 2 us per evaluation over the bundles' 36 ends (half the loop without the Jacobian)."""
+    The ends' sums are written here, not in a helper taking the seven arrays: where such a call is not inlined it costs
+    their reference counts (residual_jacobian from Python: 13.9 -> 12.1 us on the default model; the FMU's warm step,
+    compiled in one piece, did not change)."""
     record = out_lig.shape[0] > 0
     G = np.zeros((2, 3, 6))       # dx_e / dq per end (point_motion)
     df = np.zeros((2, 3, 6))      # d f_e / dq per end
