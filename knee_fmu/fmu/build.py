@@ -212,16 +212,27 @@ def project_dependencies(source: Path) -> dict[str, str]:
     return deps
 
 
+_RELATIVE_NAME = re.compile(r"\.+[A-Za-z_][\w.]*")     # a string literal that looks like a relative module name
+
+
+def _is_import_module_call(node) -> bool:
+    return isinstance(node, ast.Call) and getattr(node.func, "attr", getattr(node.func, "id", None)) == "import_module" \
+        and bool(node.args)
+
+
 @functools.lru_cache(maxsize=1024)
-def _nodes_of(text: str, filename: str) -> tuple:
-    """Every node of a source text's syntax tree (ast.walk order), parsed once per text: a build and the import
-    checks walk the same files several times."""
-    return tuple(ast.walk(ast.parse(text, filename=filename)))
+def _import_nodes_of(text: str, filename: str) -> tuple:
+    """The nodes of a source text's syntax tree that name imports (ast.walk order): import statements, import_module
+    calls and relative-looking string literals; parsed once per text (a build and the import checks read the same files
+    several times), and only these kept (a whole tree of the package is ~80 MB)."""
+    return tuple(node for node in ast.walk(ast.parse(text, filename=filename))
+                 if isinstance(node, (ast.Import, ast.ImportFrom)) or _is_import_module_call(node)
+                 or (isinstance(node, ast.Constant) and isinstance(node.value, str) and _RELATIVE_NAME.fullmatch(node.value)))
 
 
-def source_nodes(path: Path) -> tuple:
-    """Every node of the syntax tree of a source file as it is now (ast.walk order)."""
-    return _nodes_of(path.read_text(encoding="utf-8"), str(path))
+def import_nodes(path: Path) -> tuple:
+    """The import-naming nodes (:func:`_import_nodes_of`) of a source file as it is now."""
+    return _import_nodes_of(path.read_text(encoding="utf-8"), str(path))
 
 
 @functools.lru_cache(maxsize=1)
@@ -233,7 +244,7 @@ def _installed_distributions() -> dict:
 def module_imports(path: Path) -> set[str]:
     """Top-level names of every absolute import in a source file (module level, functions, try blocks)."""
     names = set()
-    for node in source_nodes(path):
+    for node in import_nodes(path):
         if isinstance(node, ast.Import):
             names.update(alias.name.split(".")[0] for alias in node.names)
         elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
@@ -279,7 +290,7 @@ def package_imports(module: str, path: Path, modules: dict[str, Path]) -> tuple[
         if name and name != module and (name == root or name.startswith(root + ".")):
             into.add(name)
 
-    for node in source_nodes(path):
+    for node in import_nodes(path):
         if isinstance(node, ast.Import):
             for alias in node.names:
                 add(alias.name, found)
@@ -287,13 +298,13 @@ def package_imports(module: str, path: Path, modules: dict[str, Path]) -> tuple[
             base = _relative("." * node.level + (node.module or ""), own) if node.level else (node.module or "")
             for alias in node.names:
                 add(f"{base}.{alias.name}" if f"{base}.{alias.name}" in modules else base, found)
-        elif isinstance(node, ast.Call) and getattr(node.func, "attr", getattr(node.func, "id", None)) == "import_module" and node.args:
+        elif _is_import_module_call(node):
             arg = node.args[0]
             if isinstance(arg, ast.Constant) and isinstance(arg.value, str):
                 add(_relative(arg.value, own) if arg.value.startswith(".") else arg.value, found)
             else:
                 dynamic = True
-        elif isinstance(node, ast.Constant) and isinstance(node.value, str) and re.fullmatch(r"\.+[A-Za-z_][\w.]*", node.value):
+        elif isinstance(node, ast.Constant):      # (import_nodes keeps only relative-looking string literals)
             literals.append(node.value)
     if dynamic:
         for lit in literals:

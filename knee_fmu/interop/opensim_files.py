@@ -177,12 +177,13 @@ def _read_rows(path: Path, lines: list, labels: list, label_line: int):
 def _parsed_rows(lines: list, labels: list, label_line: int):
     """(data, row lines) by numpy's compiled reader when every data row is plainly numeric with one value per column
     (all tab-separated or all space-separated); None otherwise, and _checked_rows finds and names the problem."""
-    row_lines = [i for i in range(label_line + 1, len(lines)) if lines[i].strip()]
-    tabbed = sum("\t" in lines[i] for i in row_lines)
-    if not row_lines or tabbed not in (0, len(row_lines)):
+    rows = [(i, text) for i, text in ((i, lines[i].strip()) for i in range(label_line + 1, len(lines))) if text]
+    row_lines = [i for i, _ in rows]
+    tabbed = sum("\t" in text for _, text in rows)
+    if not rows or tabbed not in (0, len(rows)):
         return None
     try:
-        data = np.loadtxt(io.StringIO("\n".join(lines[i].strip() for i in row_lines)), dtype=float,
+        data = np.loadtxt(io.StringIO("\n".join(text for _, text in rows)), dtype=float,
                           delimiter="\t" if tabbed else None, comments=None, ndmin=2)
     except ValueError:
         return None

@@ -79,7 +79,7 @@ def _pack(model) -> Packed:
     def arr(x, dtype=float):
         return np.array(x, dtype=dtype, order="C", copy=True)       # contiguous, writable: one numba type
 
-    cached = Packed(
+    packed = Packed(
         arr(model.knee_centre), arr(model.face_centre), arr(model.face_area),
         arr(model.face_compartment, np.int64), int(model.n_medial_faces), arr(model.plane_normal),
         arr(model.plane_offset), float(model.cartilage_stiffness),
@@ -94,8 +94,8 @@ def _pack(model) -> Packed:
         arr(cells), arr(bound), MENISCUS_KINDS.index(model.meniscus), arr(model.meniscus_geometry),
         arr(order, np.int64), arr(blocks),
     )
-    _check_packed_type(cached)
-    return cached
+    _check_packed_type(packed)
+    return packed
 
 
 # The derived arrays (bicubic cells, culling blocks) of the geometry last packed, keyed by the geometry's bytes: models
